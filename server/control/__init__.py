@@ -1,0 +1,2 @@
+"""control"""
+__all__: list[str] = []

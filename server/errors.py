@@ -1,0 +1,50 @@
+"""The one exception tree of prs3.
+
+Every error a user can provoke derives from :class:`Prs3Error` and from the built-in kind
+it resembles, so callers may catch either (``except ValueError`` keeps working). Messages
+name the field, its unit and the bound that was broken.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "ConfigError",
+    "ConvergenceError",
+    "KinematicsError",
+    "Prs3Error",
+    "SingularityError",
+    "UnreachableError",
+]
+
+
+class Prs3Error(Exception):
+    """Base class of every prs3 error."""
+
+
+class ConfigError(Prs3Error, ValueError):
+    """A robot or model file is missing a key, has a wrong type or a value out of bounds."""
+
+
+class KinematicsError(Prs3Error, ValueError):
+    """A kinematic problem has no (valid) solution."""
+
+
+class UnreachableError(KinematicsError):
+    """A pose or slider set lies outside the workspace; ``reason`` says which limit."""
+
+    def __init__(self, message: str, *, reason: str = "") -> None:
+        super().__init__(message)
+        self.reason = reason or message
+
+
+class ConvergenceError(KinematicsError):
+    """The forward-kinematics Newton iteration did not reach its tolerance."""
+
+    def __init__(self, message: str, *, iterations: int = 0, residual: float = float("nan")) -> None:
+        super().__init__(message)
+        self.iterations = iterations
+        self.residual = residual
+
+
+class SingularityError(KinematicsError):
+    """The mechanism is at (or numerically too near) a singular configuration."""

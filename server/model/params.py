@@ -1,0 +1,364 @@
+"""Robot parameters: typed, validated values loaded from a TOML robot file.
+
+The default robot (``default_robot.toml`` beside this module) holds the values of
+DESIGN.md's "Default robot" table. Every value is SI inside; a TOML file may spell an
+angle as ``<key>_deg`` and a speed as ``<key>_rpm`` instead of the SI key, and the loader
+converts it. Unknown keys are refused, so a typo never passes silently.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, get_type_hints
+
+import numpy as np
+
+from server.errors import ConfigError
+
+__all__ = [
+    "Control",
+    "Drive",
+    "Geometry",
+    "Inertia",
+    "RobotParams",
+    "Workspace",
+    "default_robot_path",
+    "load_params",
+    "params_from_dict",
+]
+
+Range = tuple[float, float]
+Vec3 = tuple[float, float, float]
+Mat3 = tuple[Vec3, Vec3, Vec3]
+
+
+def _f(unit: str, *, gt: float | None = None, ge: float | None = None, le: float | None = None,
+       lt: float | None = None, default: Any = dataclasses.MISSING) -> Any:
+    """A parameter field with its unit and bounds (checked by the loader)."""
+    return field(default=default, metadata={"unit": unit, "gt": gt, "ge": ge, "le": le, "lt": lt})
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Kinematic dimensions (DESIGN.md conventions; the paper's l_b = g·√3, l_m = h·√3)."""
+
+    base_radius: float = _f("m", gt=0.0)
+    """g: radius of the rails about the base z axis [m]."""
+    platform_radius: float = _f("m", gt=0.0)
+    """h: radius of the spherical joints about the platform origin [m]."""
+    rod_length: float = _f("m", gt=0.0)
+    """l: distance from a revolute axis to its spherical joint [m]."""
+    stroke: Range = _f("m", ge=0.0)
+    """Hard limits of each slider height s_i [m]."""
+    home_heave: float = _f("m", gt=0.0)
+    """Heave of the home pose (roll = pitch = 0) [m]."""
+
+
+@dataclass(frozen=True)
+class Inertia:
+    """Mass properties of the moving bodies (per leg for sliders and rods)."""
+
+    slider_mass: float = _f("kg", gt=0.0)
+    rod_mass: float = _f("kg", gt=0.0)
+    rod_com: float = _f("m", ge=0.0)
+    """Distance of the rod's centre of mass from its revolute axis, along the rod [m]."""
+    rod_inertia: float = _f("kg*m^2", gt=0.0)
+    """Rod inertia about its COM around an axis parallel to the revolute axis [kg·m²]."""
+    platform_mass: float = _f("kg", gt=0.0)
+    platform_com: Vec3 = _f("m")
+    """Platform centre of mass in the platform frame [m]."""
+    platform_inertia: Mat3 = _f("kg*m^2")
+    """Platform inertia about its COM in platform axes [kg·m²]."""
+    payload_mass: float = _f("kg", ge=0.0, default=0.0)
+    payload_com: Vec3 = _f("m", default=(0.0, 0.0, 0.0))
+    payload_inertia: Mat3 = _f("kg*m^2", default=((0.0, 0.0, 0.0),) * 3)
+
+
+@dataclass(frozen=True)
+class Drive:
+    """Motor, amplifier, screw, DAC, encoder and friction at each slider."""
+
+    screw_lead: float = _f("m/rev", gt=0.0)
+    rotor_inertia: float = _f("kg*m^2", ge=0.0)
+    """Rotor plus screw inertia about the screw axis [kg·m²]."""
+    torque_constant: float = _f("N*m/A", gt=0.0)
+    amplifier_gain: float = _f("A/V", gt=0.0)
+    amplifier_peak_current: float = _f("A", gt=0.0)
+    amplifier_continuous_current: float = _f("A", gt=0.0)
+    motor_peak_torque: float = _f("N*m", gt=0.0)
+    continuous_torque: float = _f("N*m", gt=0.0)
+    max_speed: float = _f("rad/s", gt=0.0)
+    dac_bits: int = _f("bit", ge=1, le=32)
+    dac_range: Range = _f("V")
+    dac_channels: int = _f("", ge=3)
+    encoder_counts_per_rev: int = _f("count/rev", ge=1)
+    encoder_counter_bits: int = _f("bit", ge=8, le=64)
+    viscous_friction: float = _f("N*s/m", ge=0.0)
+    coulomb_friction: float = _f("N", ge=0.0)
+
+    @property
+    def force_per_volt(self) -> float:
+        """Slider force per commanded volt, 2π/lead·K_t·K_amp [N/V] (DESIGN.md, Drive)."""
+        return 2.0 * math.pi / self.screw_lead * self.torque_constant * self.amplifier_gain
+
+    @property
+    def reflected_inertia(self) -> float:
+        """Rotor inertia seen at the slider, J·(2π/lead)² [kg]."""
+        return self.rotor_inertia * (2.0 * math.pi / self.screw_lead) ** 2
+
+    @property
+    def counts_per_metre(self) -> float:
+        """Encoder counts per metre of slider travel [count/m]."""
+        return self.encoder_counts_per_rev / self.screw_lead
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Limits of the usable workspace, inside the mechanism's own limits."""
+
+    heave_range: Range = _f("m")
+    roll_range: Range = _f("rad")
+    pitch_range: Range = _f("rad")
+    rod_angle_range: Range = _f("rad")
+    """Allowed rod angle q (the paper's q2, q7, q9; −72.5° at home) [rad]."""
+    joint_cone: float = _f("rad", gt=0.0, le=math.pi)
+    """Half-angle of each spherical joint's cone about its home rod direction [rad]."""
+    min_inverse_condition: float = _f("", ge=0.0, lt=1.0)
+    """Smallest allowed 1/cond of the scaled Jacobians; below it the pose is near-singular."""
+
+
+@dataclass(frozen=True)
+class Control:
+    """Real-time loop settings."""
+
+    period: float = _f("s", gt=0.0, le=0.1)
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Every parameter of one robot, SI units."""
+
+    geometry: Geometry
+    inertia: Inertia
+    drive: Drive
+    workspace: Workspace
+    control: Control
+    gravity: float = _f("m/s^2", ge=0.0, default=9.81)
+    name: str = "prs3-default"
+
+    def to_dict(self) -> dict[str, Any]:
+        """Nested plain dict with the TOML key names, SI units (what `prs3 config --json` prints)."""
+        return _plain(dataclasses.asdict(self))
+
+    def replace(self, **sections: Any) -> RobotParams:
+        """A copy with whole sections or top-level values replaced (validated again)."""
+        return params_from_dict(_merge(self.to_dict(), sections))
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in update.items():
+        if dataclasses.is_dataclass(value):
+            value = _plain(dataclasses.asdict(value))  # type: ignore[arg-type]
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+_SECTIONS = {"geometry": Geometry, "inertia": Inertia, "drive": Drive, "workspace": Workspace,
+             "control": Control}
+_ALT_UNITS = {"rad": ("_deg", math.pi / 180.0), "rad/s": ("_rpm", 2.0 * math.pi / 60.0)}
+
+
+def default_robot_path() -> Path:
+    """Path of the robot file that ships with prs3."""
+    return Path(str(resources.files("server.model").joinpath("default_robot.toml")))
+
+
+def load_params(path: str | Path | None = None) -> RobotParams:
+    """Load and validate a robot file.
+
+    Args:
+        path: TOML robot file; ``None`` loads the default robot.
+
+    Raises:
+        ConfigError: unreadable file, unknown or missing key, wrong type, value out of bounds,
+            or a geometry that cannot be assembled; the message names key, unit and bound.
+    """
+    file = Path(path) if path is not None else default_robot_path()
+    try:
+        data = tomllib.loads(file.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"robot file not found: {file}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"robot file {file} is not valid TOML: {exc}") from None
+    return params_from_dict(data, source=str(file))
+
+
+def params_from_dict(data: dict[str, Any], *, source: str = "robot") -> RobotParams:
+    """Validate a nested dict (TOML layout) into :class:`RobotParams`."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a table of sections, got {type(data).__name__}")
+    known = set(_SECTIONS) | {"gravity", "name"}
+    for key in data:
+        if key not in known:
+            raise ConfigError(f"{source}: unknown key '{key}' (valid: {', '.join(sorted(known))})")
+    sections: dict[str, Any] = {}
+    for name, cls in _SECTIONS.items():
+        if name not in data:
+            raise ConfigError(f"{source}: missing section [{name}]")
+        if not isinstance(data[name], dict):
+            raise ConfigError(f"{source}: [{name}] must be a table")
+        sections[name] = _section(cls, data[name], f"{name}", source)
+    top = {"gravity": data.get("gravity", 9.81), "name": data.get("name", "prs3-default")}
+    if not isinstance(top["name"], str):
+        raise ConfigError(f"{source}: 'name' must be a string")
+    gravity = _number(top["gravity"], "gravity", "m/s^2", source)
+    _bounds(gravity, "gravity", _meta(RobotParams, "gravity"), source)
+    params = RobotParams(**sections, gravity=gravity, name=top["name"])
+    _check_physics(params, source)
+    return params
+
+
+def _meta(cls: type, name: str) -> dict[str, Any]:
+    return dict(next(f for f in dataclasses.fields(cls) if f.name == name).metadata)
+
+
+def _section(cls: type, table: dict[str, Any], prefix: str, source: str) -> Any:
+    hints = get_type_hints(cls)
+    values: dict[str, Any] = {}
+    consumed: set[str] = set()
+    for fld in dataclasses.fields(cls):
+        key = f"{prefix}.{fld.name}"
+        unit = fld.metadata.get("unit", "")
+        raw, scale = _lookup(table, fld.name, unit, key, source, consumed)
+        if raw is None:
+            if fld.default is dataclasses.MISSING:
+                alt = _ALT_UNITS.get(unit)
+                hint = f" (or {fld.name}{alt[0]})" if alt else ""
+                raise ConfigError(f"{source}: missing key '{key}'{hint} [{unit}]")
+            values[fld.name] = fld.default
+            continue
+        values[fld.name] = _convert(raw, hints[fld.name], key, unit, scale, source)
+        _bounds(values[fld.name], key, fld.metadata, source)
+    unknown = set(table) - consumed
+    if unknown:
+        valid = ", ".join(f.name for f in dataclasses.fields(cls))
+        raise ConfigError(f"{source}: unknown key '{prefix}.{sorted(unknown)[0]}' (valid: {valid})")
+    return cls(**values)
+
+
+def _lookup(table: dict[str, Any], name: str, unit: str, key: str, source: str,
+            consumed: set[str]) -> tuple[Any, float]:
+    alt = _ALT_UNITS.get(unit)
+    has_si = name in table
+    has_alt = alt is not None and name + alt[0] in table
+    if has_si and has_alt:
+        raise ConfigError(f"{source}: give '{key}' or '{key}{alt[0]}', not both")  # type: ignore[index]
+    if has_si:
+        consumed.add(name)
+        return table[name], 1.0
+    if has_alt:
+        consumed.add(name + alt[0])  # type: ignore[index]
+        return table[name + alt[0]], alt[1]  # type: ignore[index]
+    return None, 1.0
+
+
+def _number(raw: Any, key: str, unit: str, source: str, scale: float = 1.0) -> float:
+    if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+        raise ConfigError(f"{source}: '{key}' must be a number [{unit}], got {raw!r}")
+    value = float(raw) * scale
+    if not math.isfinite(value):
+        raise ConfigError(f"{source}: '{key}' must be finite [{unit}], got {raw!r}")
+    return value
+
+
+def _convert(raw: Any, hint: Any, key: str, unit: str, scale: float, source: str) -> Any:
+    if hint is int:
+        if isinstance(raw, bool) or not isinstance(raw, int):
+            raise ConfigError(f"{source}: '{key}' must be an integer [{unit}], got {raw!r}")
+        return raw
+    if hint is float:
+        return _number(raw, key, unit, source, scale)
+    if hint in (Range, Vec3):
+        n = 2 if hint == Range else 3
+        if not isinstance(raw, list) or len(raw) != n:
+            raise ConfigError(f"{source}: '{key}' must be a list of {n} numbers [{unit}], got {raw!r}")
+        vals = tuple(_number(v, key, unit, source, scale) for v in raw)
+        if hint == Range and not vals[0] < vals[1]:
+            raise ConfigError(f"{source}: '{key}' must be [low, high] with low < high [{unit}], got {raw!r}")
+        return vals
+    if hint == Mat3:
+        if isinstance(raw, list) and len(raw) == 3 and all(not isinstance(v, list) for v in raw):
+            d = [_number(v, key, unit, source, scale) for v in raw]  # a diagonal
+            return ((d[0], 0.0, 0.0), (0.0, d[1], 0.0), (0.0, 0.0, d[2]))
+        if not (isinstance(raw, list) and len(raw) == 3 and all(isinstance(r, list) and len(r) == 3 for r in raw)):
+            raise ConfigError(f"{source}: '{key}' must be a 3-list (diagonal) or 3x3 list [{unit}], got {raw!r}")
+        return tuple(tuple(_number(v, key, unit, source, scale) for v in row) for row in raw)
+    raise ConfigError(f"{source}: '{key}' has an unsupported type")  # pragma: no cover
+
+
+def _bounds(value: Any, key: str, meta: dict[str, Any], source: str) -> None:
+    unit = meta.get("unit", "")
+    vals = value if isinstance(value, tuple) else (value,)
+    if vals and isinstance(vals[0], tuple):
+        return
+    for v in vals:
+        for op, bound, text in (("gt", meta.get("gt"), ">"), ("ge", meta.get("ge"), ">="),
+                                ("lt", meta.get("lt"), "<"), ("le", meta.get("le"), "<=")):
+            if bound is None:
+                continue
+            ok = {"gt": v > bound, "ge": v >= bound, "lt": v < bound, "le": v <= bound}[op]
+            if not ok:
+                raise ConfigError(f"{source}: '{key}' = {v:g} [{unit}] must be {text} {bound:g}")
+
+
+def _check_inertia(tensor: Mat3, mass: float, key: str, source: str, *, allow_zero: bool) -> None:
+    inertia = np.array(tensor, dtype=float)
+    if not np.allclose(inertia, inertia.T, rtol=0.0, atol=1e-12):
+        raise ConfigError(f"{source}: '{key}' must be symmetric [kg*m^2]")
+    if allow_zero and mass == 0.0 and not inertia.any():
+        return
+    eig = np.linalg.eigvalsh(inertia)
+    if eig[0] <= 0.0:
+        raise ConfigError(f"{source}: '{key}' must be positive definite [kg*m^2], smallest eigenvalue {eig[0]:g}")
+    if eig[2] > eig[0] + eig[1] * (1 + 1e-9):
+        raise ConfigError(f"{source}: '{key}' violates the triangle inequality of principal moments "
+                          f"({eig[2]:g} > {eig[0]:g} + {eig[1]:g} [kg*m^2]): no rigid body has it")
+
+
+def _check_physics(p: RobotParams, source: str) -> None:
+    g = p.geometry
+    offset = abs(g.base_radius - g.platform_radius)
+    if g.rod_length <= offset:
+        raise ConfigError(f"{source}: 'geometry.rod_length' = {g.rod_length:g} [m] must be > the "
+                          f"rail-to-joint offset |base_radius - platform_radius| = {offset:g} [m]: the robot cannot be assembled")
+    if g.home_heave <= g.stroke[0]:
+        raise ConfigError(f"{source}: 'geometry.home_heave' = {g.home_heave:g} [m] must be > stroke low {g.stroke[0]:g} [m]")
+    if p.inertia.rod_com > g.rod_length:
+        raise ConfigError(f"{source}: 'inertia.rod_com' = {p.inertia.rod_com:g} [m] must be <= rod_length {g.rod_length:g} [m]")
+    _check_inertia(p.inertia.platform_inertia, p.inertia.platform_mass, "inertia.platform_inertia", source, allow_zero=False)
+    _check_inertia(p.inertia.payload_inertia, p.inertia.payload_mass, "inertia.payload_inertia", source, allow_zero=True)
+    d = p.drive
+    if not d.dac_range[0] < 0.0 < d.dac_range[1]:
+        raise ConfigError(f"{source}: 'drive.dac_range' = {list(d.dac_range)} [V] must be bipolar (low < 0 < high) for torque mode")
+    if d.amplifier_continuous_current > d.amplifier_peak_current:
+        raise ConfigError(f"{source}: 'drive.amplifier_continuous_current' [A] must be <= amplifier_peak_current")
+    w = p.workspace
+    if not -math.pi / 2 < w.rod_angle_range[0] < w.rod_angle_range[1] < math.pi / 2:
+        raise ConfigError(f"{source}: 'workspace.rod_angle_range' [rad] must lie within (-pi/2, pi/2)")
