@@ -37,12 +37,16 @@ def forces_to_volts(drive: Drive, forces: npt.ArrayLike) -> tuple[Array, npt.NDA
 
 
 def quantize_dac(drive: Drive, volts: npt.ArrayLike) -> Array:
-    """What the DAC puts out for a command [V]: clipped to its range, rounded to its LSB."""
+    """What the DAC puts out for a command [V]: the nearest of its 2^bits codes.
+
+    Code k gives lo + k·(hi − lo)/2^bits, so 0 V is exact on a bipolar range and the top
+    code is one LSB below ``hi`` (as on the PCI-1720: 0xFFF = +9.995 V on ±10 V).
+    """
     lo, hi = drive.dac_range
-    levels = (1 << drive.dac_bits) - 1
-    lsb = (hi - lo) / levels
-    v = np.clip(np.asarray(volts, dtype=np.float64), lo, hi)
-    return lo + np.round((v - lo) / lsb) * lsb
+    codes = 1 << drive.dac_bits
+    lsb = (hi - lo) / codes
+    k = np.clip(np.round((np.asarray(volts, dtype=np.float64) - lo) / lsb), 0, codes - 1)
+    return lo + k * lsb
 
 
 def volts_to_forces(drive: Drive, volts: npt.ArrayLike) -> Array:
