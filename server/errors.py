@@ -9,10 +9,13 @@ from __future__ import annotations
 
 __all__ = [
     "ConfigError",
+    "ControllerError",
     "ConvergenceError",
+    "InvalidGain",
     "KinematicsError",
     "Prs3Error",
     "SingularityError",
+    "TrajectoryError",
     "UnreachableError",
 ]
 
@@ -48,3 +51,27 @@ class ConvergenceError(KinematicsError):
 
 class SingularityError(KinematicsError):
     """The mechanism is at (or numerically too near) a singular configuration."""
+
+
+class InvalidGain(Prs3Error, ValueError):
+    """A controller gain is unknown, non-finite, of the wrong length or out of its bounds."""
+
+
+class ControllerError(Prs3Error, ValueError):
+    """A controller is unknown, cannot be loaded, or is declared or used incorrectly."""
+
+
+class TrajectoryError(Prs3Error, ValueError):
+    """A trajectory is ill-formed or leaves the workspace.
+
+    ``time`` [s], ``pose`` (heave [m], roll [rad], pitch [rad]) and ``reason`` (the limit's
+    short name, as in :data:`server.model.workspace.REASONS`) locate the first bad sample
+    when the trajectory is unreachable; they are ``None``/empty otherwise.
+    """
+
+    def __init__(self, message: str, *, time: float | None = None,
+                 pose: tuple[float, float, float] | None = None, reason: str = "") -> None:
+        super().__init__(message)
+        self.time = time
+        self.pose = pose
+        self.reason = reason
