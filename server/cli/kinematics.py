@@ -36,6 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=41, help="grid points per axis (>= 2)")
     p.add_argument("--span", type=float, default=None,
                    help="half-width of the roll and pitch grid [deg] (default: 1.5x the workspace range)")
+    p.add_argument("--mechanism", action="store_true",
+                   help="ignore the configured heave/roll/pitch ranges: map the mechanism's own limits")
     p.add_argument("--json", action="store_true", help="print JSON (grid and reason per cell)")
     p.set_defaults(func=_workspace)
 
@@ -93,7 +95,8 @@ def _workspace(args: argparse.Namespace) -> int:
     if args.steps < 2:
         return fail(f"--steps must be >= 2, got {args.steps}", as_json=args.json, reason="steps")
     span = None if args.span is None else (-math.radians(args.span), math.radians(args.span))
-    wm = robot.workspace_map(heave, roll_range=span, pitch_range=span, steps=args.steps)
+    wm = robot.workspace_map(heave, roll_range=span, pitch_range=span, steps=args.steps,
+                             task_ranges=not args.mechanism)
     counts = {REASONS[int(c)]: int(n) for c, n in zip(*np.unique(wm.codes, return_counts=True))}
     payload = {
         "heave": heave, "roll_deg": np.degrees(wm.roll).tolist(), "pitch_deg": np.degrees(wm.pitch).tolist(),

@@ -171,6 +171,9 @@ def _plain(value: Any) -> Any:
 def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for key, value in update.items():
+        for suffix, _ in _ALT_UNITS.values():
+            if key.endswith(suffix):  # an update in degrees/rpm replaces the SI value
+                out.pop(key[: -len(suffix)], None)
         if dataclasses.is_dataclass(value):
             value = _plain(dataclasses.asdict(value))  # type: ignore[arg-type]
         if isinstance(value, dict) and isinstance(out.get(key), dict):

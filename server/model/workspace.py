@@ -59,13 +59,14 @@ class WorkspaceMap:
         return float(self.reachable.mean())
 
 
-def _limits(p: RobotParams) -> np.ndarray:
+def _limits(p: RobotParams, *, task_ranges: bool = True) -> np.ndarray:
     w, g = p.workspace, p.geometry
     home_rise = math.sqrt(g.rod_length ** 2 - (g.platform_radius - g.base_radius) ** 2)
-    return np.array([g.base_radius, g.platform_radius, g.rod_length, *w.heave_range, *w.roll_range,
-                     *w.pitch_range, *g.stroke, *w.rod_angle_range, math.cos(w.joint_cone),
-                     w.min_inverse_condition, (g.platform_radius - g.base_radius) / g.rod_length,
-                     home_rise / g.rod_length])
+    inf = math.inf
+    ranges = (*w.heave_range, *w.roll_range, *w.pitch_range) if task_ranges else (-inf, inf) * 3
+    return np.array([g.base_radius, g.platform_radius, g.rod_length, *ranges, *g.stroke,
+                     *w.rod_angle_range, math.cos(w.joint_cone), w.min_inverse_condition,
+                     (g.platform_radius - g.base_radius) / g.rod_length, home_rise / g.rod_length])
 
 
 @njit(cache=True, nogil=True)
@@ -143,11 +144,15 @@ def _reach_batch(poses: np.ndarray, lim: np.ndarray, codes: np.ndarray) -> None:
         codes[k] = _reach(poses[k, 0], poses[k, 1], poses[k, 2], lim, detail)
 
 
-def reach_codes(params: RobotParams, poses: npt.ArrayLike) -> npt.NDArray[np.int8]:
-    """Reason code (keys of :data:`REASONS`) of every row of an (N, 3) pose array [m, rad]."""
+def reach_codes(params: RobotParams, poses: npt.ArrayLike, *, task_ranges: bool = True
+                ) -> npt.NDArray[np.int8]:
+    """Reason code (keys of :data:`REASONS`) of every row of an (N, 3) pose array [m, rad].
+
+    ``task_ranges=False`` skips the heave/roll/pitch ranges and checks the mechanism only.
+    """
     arr = np.ascontiguousarray(poses, dtype=np.float64).reshape(-1, 3)
     codes = np.empty(arr.shape[0], dtype=np.int8)
-    _reach_batch(arr, _limits(params), codes)
+    _reach_batch(arr, _limits(params, task_ranges=task_ranges), codes)
     return codes
 
 
@@ -192,11 +197,13 @@ def _message(p: RobotParams, code: int, detail: np.ndarray, pose: tuple[float, f
 
 
 def workspace_map(params: RobotParams, heave: float, *, roll_range: tuple[float, float] | None = None,
-                  pitch_range: tuple[float, float] | None = None, steps: int = 81) -> WorkspaceMap:
+                  pitch_range: tuple[float, float] | None = None, steps: int = 81,
+                  task_ranges: bool = True) -> WorkspaceMap:
     """Reachable roll–pitch region at one heave [m], on a steps×steps grid [rad].
 
-    The grid spans ``roll_range`` × ``pitch_range`` (default: 1.5× the workspace ranges,
-    so the map shows where each limit cuts in); task-range limits still apply.
+    The grid spans ``roll_range`` × ``pitch_range`` (default: 1.5× the workspace ranges).
+    ``task_ranges=False`` maps the mechanism's own region (stroke, rods, joints,
+    singularities), which shows how much room the configured ranges leave.
     """
     if steps < 2:
         raise ValueError(f"steps must be >= 2, got {steps}")
@@ -207,7 +214,7 @@ def workspace_map(params: RobotParams, heave: float, *, roll_range: tuple[float,
     pitch = np.linspace(pr[0], pr[1], steps)
     rg, pg = np.meshgrid(roll, pitch, indexing="ij")
     poses = np.column_stack([np.full(rg.size, float(heave)), rg.ravel(), pg.ravel()])
-    codes = reach_codes(params, poses).reshape(steps, steps)
+    codes = reach_codes(params, poses, task_ranges=task_ranges).reshape(steps, steps)
     for a in (roll, pitch, codes):
         a.setflags(write=False)
     return WorkspaceMap(float(heave), roll, pitch, codes)
