@@ -1,0 +1,23 @@
+"""Benchmarks print figures (never timed asserts): their output shape is checked here."""
+
+from __future__ import annotations
+
+from server.bench import kinematics
+from server.bench._stats import summarize
+
+
+def test_stats_summary():
+    """median/p99/max of known durations come out in microseconds."""
+    s = summarize([1000 * k for k in range(1, 101)])
+    assert s.median_us == 50.5 and s.max_us == 100.0 and 99 <= s.p99_us <= 100 and s.n == 100
+
+
+def test_kinematics_benchmark_reports_every_figure(robot):
+    """bench kinematics returns FK/IK medians and p99, batch throughput and FK iteration counts."""
+    r = kinematics.run(robot, n=200, batch=2000)
+    for key in ("fk_warm", "fk_cold", "ik_single"):
+        assert r[key]["median_us"] > 0 and r[key]["p99_us"] >= r[key]["median_us"]
+    assert r["ik_batch_poses_per_s"] > 0
+    it = r["fk_iterations_sine_1khz"]
+    assert it["samples"] == 10000 and 1 <= it["median"] <= it["max"] <= 5
+    assert "FK, warm-started" in kinematics.report(r)
