@@ -75,3 +75,27 @@ class TrajectoryError(Prs3Error, ValueError):
         self.time = time
         self.pose = pose
         self.reason = reason
+
+
+class HardwareError(Prs3Error, RuntimeError):
+    """A hardware backend cannot be configured or used (missing library, device, channel)."""
+
+
+class SafetyError(Prs3Error, RuntimeError):
+    """The safety supervisor refused a transition; ``reason`` says why."""
+
+    def __init__(self, message: str, *, reason: str = "") -> None:
+        super().__init__(message)
+        self.reason = reason or message
+
+
+class CommandError(Prs3Error, ValueError):
+    """A command to the control loop is malformed (field, unit and bound named)."""
+
+
+class SharedStateError(Prs3Error, RuntimeError):
+    """A shared-memory state block is missing, foreign or of another layout version."""
+
+
+class RunFileError(Prs3Error, ValueError):
+    """A run file (recording) is missing, incomplete or not a prs3 recording."""

@@ -14,7 +14,7 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, get_type_hints
+from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 import numpy as np
 
@@ -24,6 +24,7 @@ __all__ = [
     "Control",
     "Drive",
     "Geometry",
+    "Hardware",
     "Inertia",
     "RobotParams",
     "Workspace",
@@ -35,6 +36,7 @@ __all__ = [
 Range = tuple[float, float]
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
+Int3 = tuple[int, int, int]
 
 
 def _f(unit: str, *, gt: float | None = None, ge: float | None = None, le: float | None = None,
@@ -140,6 +142,58 @@ class Control:
 
 
 @dataclass(frozen=True)
+class Hardware:
+    """Which I/O backend drives the robot and, for real cards, where its signals are.
+
+    Every field has a default, so robot files without a ``[hardware]`` section load (and run
+    the virtual robot). The PCI-1720 (Comedi driver ``adv_pci1720``) has only the analog-output
+    subdevice 0 and a board-ID input, so the encoder counters and the amplifier-enable line
+    live on other cards (``counter_device``, ``dio_device``).
+    """
+
+    backend: Literal["sim", "comedi"] = _f("", default="sim")
+    """I/O backend: the virtual robot or real cards through Comedi."""
+    device: str = _f("", default="/dev/comedi0")
+    """Comedi device of the D/A card (PCI-1720)."""
+    ao_driver: str = _f("", default="adv_pci1720")
+    """Comedi driver expected on ``device``; "" skips the check."""
+    ao_subdevice: int = _f("", ge=0, default=0)
+    ao_channels: Int3 = _f("", ge=0, default=(0, 1, 2))
+    """D/A channel of each slider 1, 2, 3."""
+    ao_range: int = _f("", ge=-1, default=-1)
+    """Comedi range index of the D/A channels; -1 finds the range equal to drive.dac_range."""
+    counter_device: str = _f("", default="/dev/comedi1")
+    """Comedi device of the encoder counter card; "" means ``device``."""
+    counter_subdevice: int = _f("", ge=0, default=0)
+    counter_channels: Int3 = _f("", ge=0, default=(0, 1, 2))
+    """Counter channel of each slider 1, 2, 3."""
+    dio_device: str = _f("", default="/dev/comedi2")
+    """Comedi device carrying the amplifier-enable line; "" means ``device``."""
+    dio_subdevice: int = _f("", ge=0, default=0)
+    enable_channel: int = _f("", ge=0, default=0)
+    enable_active_low: bool = _f("", default=False)
+    """True if the amplifiers are enabled by driving the line low."""
+    encoder_signs: Int3 = _f("", default=(1, 1, 1))
+    """+1 or -1 per slider: sign of counts for upward motion."""
+    dac_signs: Int3 = _f("", default=(1, 1, 1))
+    """+1 or -1 per slider: sign of the volts that push the slider up."""
+    watchdog: float = _f("s", gt=0.0, default=0.05)
+    """Longest allowed period between two writes; a longer one is an error and 0 V [s]."""
+    homing: Literal["hard_stop", "known_pose"] = _f("", default="hard_stop")
+    """How the incremental encoders get their offsets before any controller runs."""
+    homing_force: float = _f("N", gt=0.0, default=30.0)
+    """Largest force a slider is driven with while homing [N]."""
+    homing_speed: float = _f("m/s", gt=0.0, default=0.01)
+    """Downward slider speed while homing towards the hard stop [m/s]."""
+    homing_speed_tolerance: float = _f("m/s", gt=0.0, default=0.002)
+    """A slider slower than this counts as standing at its stop [m/s]."""
+    homing_settle_time: float = _f("s", gt=0.0, default=0.3)
+    """How long a slider must stand still at its stop [s]."""
+    homing_timeout: float = _f("s", gt=0.0, default=60.0)
+    """Homing fails if it has not finished after this long [s]."""
+
+
+@dataclass(frozen=True)
 class RobotParams:
     """Every parameter of one robot, SI units."""
 
@@ -148,6 +202,7 @@ class RobotParams:
     drive: Drive
     workspace: Workspace
     control: Control
+    hardware: Hardware = field(default_factory=Hardware)
     gravity: float = _f("m/s^2", ge=0.0, default=9.81)
     name: str = "prs3-default"
 
@@ -185,6 +240,7 @@ def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
 
 _SECTIONS = {"geometry": Geometry, "inertia": Inertia, "drive": Drive, "workspace": Workspace,
              "control": Control}
+_OPTIONAL_SECTIONS = {"hardware": Hardware}
 _ALT_UNITS = {"rad": ("_deg", math.pi / 180.0), "rad/s": ("_rpm", 2.0 * math.pi / 60.0)}
 
 
@@ -217,7 +273,7 @@ def params_from_dict(data: dict[str, Any], *, source: str = "robot") -> RobotPar
     """Validate a nested dict (TOML layout) into :class:`RobotParams`."""
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a table of sections, got {type(data).__name__}")
-    known = set(_SECTIONS) | {"gravity", "name"}
+    known = set(_SECTIONS) | set(_OPTIONAL_SECTIONS) | {"gravity", "name"}
     for key in data:
         if key not in known:
             raise ConfigError(f"{source}: unknown key '{key}' (valid: {', '.join(sorted(known))})")
@@ -228,6 +284,11 @@ def params_from_dict(data: dict[str, Any], *, source: str = "robot") -> RobotPar
         if not isinstance(data[name], dict):
             raise ConfigError(f"{source}: [{name}] must be a table")
         sections[name] = _section(cls, data[name], f"{name}", source)
+    for name, cls in _OPTIONAL_SECTIONS.items():
+        table = data.get(name, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{source}: [{name}] must be a table")
+        sections[name] = _section(cls, table, name, source)
     top = {"gravity": data.get("gravity", 9.81), "name": data.get("name", "prs3-default")}
     if not isinstance(top["name"], str):
         raise ConfigError(f"{source}: 'name' must be a string")
@@ -292,6 +353,24 @@ def _number(raw: Any, key: str, unit: str, source: str, scale: float = 1.0) -> f
 
 
 def _convert(raw: Any, hint: Any, key: str, unit: str, scale: float, source: str) -> Any:
+    if get_origin(hint) is Literal:
+        options = get_args(hint)
+        if raw not in options:
+            raise ConfigError(f"{source}: '{key}' must be one of {', '.join(map(repr, options))}, got {raw!r}")
+        return raw
+    if hint is str:
+        if not isinstance(raw, str):
+            raise ConfigError(f"{source}: '{key}' must be a string, got {raw!r}")
+        return raw
+    if hint is bool:
+        if not isinstance(raw, bool):
+            raise ConfigError(f"{source}: '{key}' must be true or false, got {raw!r}")
+        return raw
+    if hint == Int3:
+        if not (isinstance(raw, list) and len(raw) == 3
+                and all(isinstance(v, int) and not isinstance(v, bool) for v in raw)):
+            raise ConfigError(f"{source}: '{key}' must be a list of 3 integers, got {raw!r}")
+        return tuple(raw)
     if hint is int:
         if isinstance(raw, bool) or not isinstance(raw, int):
             raise ConfigError(f"{source}: '{key}' must be an integer [{unit}], got {raw!r}")
@@ -319,7 +398,7 @@ def _convert(raw: Any, hint: Any, key: str, unit: str, scale: float, source: str
 def _bounds(value: Any, key: str, meta: dict[str, Any], source: str) -> None:
     unit = meta.get("unit", "")
     vals = value if isinstance(value, tuple) else (value,)
-    if vals and isinstance(vals[0], tuple):
+    if vals and isinstance(vals[0], (tuple, str)):
         return
     for v in vals:
         for op, bound, text in (("gt", meta.get("gt"), ">"), ("ge", meta.get("ge"), ">="),
@@ -365,3 +444,18 @@ def _check_physics(p: RobotParams, source: str) -> None:
     w = p.workspace
     if not -math.pi / 2 < w.rod_angle_range[0] < w.rod_angle_range[1] < math.pi / 2:
         raise ConfigError(f"{source}: 'workspace.rod_angle_range' [rad] must lie within (-pi/2, pi/2)")
+    _check_hardware(p.hardware, source)
+
+
+def _check_hardware(hw: Hardware, source: str) -> None:
+    for key in ("encoder_signs", "dac_signs"):
+        signs = getattr(hw, key)
+        if any(v not in (-1, 1) for v in signs):
+            raise ConfigError(f"{source}: 'hardware.{key}' = {list(signs)} must hold +1 or -1 per slider")
+    for key in ("ao_channels", "counter_channels"):
+        channels = getattr(hw, key)
+        if len(set(channels)) != 3:
+            raise ConfigError(f"{source}: 'hardware.{key}' = {list(channels)} must name 3 different channels")
+    if hw.homing_speed_tolerance >= hw.homing_speed:
+        raise ConfigError(f"{source}: 'hardware.homing_speed_tolerance' = {hw.homing_speed_tolerance:g} [m/s] "
+                          f"must be < hardware.homing_speed = {hw.homing_speed:g} [m/s]")
