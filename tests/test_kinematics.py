@@ -253,3 +253,19 @@ def test_solutions_are_read_only():
     fk = ROBOT.forward_kinematics(ik.sliders)
     with pytest.raises(ValueError):
         fk.rod_angles[0] = 0.0
+
+
+def test_joint_samples_match_single_motion():
+    """The batched task->joint conversion equals IK plus motion_from_task sample by sample."""
+    rng = np.random.default_rng(8)
+    p = random_poses(ROBOT, 50, seed=8)
+    v, a = rng.normal(0, 0.3, (50, 3)), rng.normal(0, 3.0, (50, 3))
+    js = kin.joint_samples(ROBOT.geometry, p, v, a)
+    assert js.valid.all()
+    for k in range(50):
+        m = ROBOT.motion_from_task(*p[k], v[k], a[k])
+        assert np.allclose(js.sliders_dot[k], m.sliders_dot, atol=1e-14)
+        assert np.allclose(js.sliders_ddot[k], m.sliders_ddot, atol=1e-12)
+        assert np.array_equal(js.sliders[k], ROBOT.inverse_kinematics(*p[k]).sliders)
+    with pytest.raises(KinematicsError, match=r"shape \(N, 3\)"):
+        kin.joint_samples(ROBOT.geometry, p, v[:3], a)

@@ -403,3 +403,32 @@ def motion(pose6: np.ndarray, s: np.ndarray, xd_ind: np.ndarray, xdd_ind: np.nda
     # Reorder to (x, y, z, roll, pitch, yaw).
     xd[0], xd[1], xd[2], xd[3], xd[4], xd[5] = v6[3], v6[4], v6[0], v6[1], v6[2], v6[5]
     xdd[0], xdd[1], xdd[2], xdd[3], xdd[4], xdd[5] = a6[3], a6[4], a6[0], a6[1], a6[2], a6[5]
+
+
+@njit(**_JIT)
+def task_to_joint_batch(poses: np.ndarray, rates: np.ndarray, accels: np.ndarray, g: float,
+                        h: float, l: float, pose6: np.ndarray, s: np.ndarray, sd: np.ndarray,
+                        sdd: np.ndarray, ok: np.ndarray) -> None:
+    """IK plus the exact velocity and acceleration problems over N task-space samples.
+
+    Row k: (heave, roll, pitch), their rates and accelerations -> pose6, s, ṡ, s̈.
+    ok[k] is False where the pose cannot be assembled or is singular (rows left NaN).
+    """
+    joints, q = np.empty((3, 3)), np.empty(3)
+    jinv, dmap, cinv, jdep, cols = (np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)),
+                                    np.empty((3, 3)), np.empty((3, 6, 3)))
+    xd, xdd, sb = np.empty(6), np.empty(6), np.empty(3)
+    pd, pdd = np.empty((3, 3)), np.empty((3, 3))
+    for k in range(poses.shape[0]):
+        good = ik_into(poses[k, 0], poses[k, 1], poses[k, 2], g, h, l, pose6[k], joints, s[k], q)
+        if good:
+            good = jacobians(pose6[k], s[k], g, h, l, jinv, dmap, cinv, jdep, cols) != 0.0
+        if good:
+            motion(pose6[k], s[k], rates[k], accels[k], g, h, l, jinv, dmap, cinv, jdep, cols,
+                   xd, xdd, sd[k], sdd[k], sb, pd, pdd)
+        else:
+            for i in range(3):
+                s[k, i] = math.nan
+                sd[k, i] = math.nan
+                sdd[k, i] = math.nan
+        ok[k] = good

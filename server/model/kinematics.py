@@ -25,9 +25,11 @@ __all__ = [
     "IKSolution",
     "Motion",
     "Pose",
+    "JointSamples",
     "forward_kinematics",
     "inverse_kinematics",
     "inverse_kinematics_batch",
+    "joint_samples",
     "motion_from_sliders",
     "motion_from_task",
     "velocity_jacobians",
@@ -126,6 +128,17 @@ class IKBatch:
 
 
 @dataclass(frozen=True, slots=True)
+class JointSamples:
+    """Joint-space samples of a task-space path (see :func:`joint_samples`)."""
+
+    sliders: Array         # (N, 3) s [m]
+    sliders_dot: Array     # (N, 3) ṡ [m/s]
+    sliders_ddot: Array    # (N, 3) s̈ [m/s²]
+    pose6: Array           # (N, 6) x, y, heave, roll, pitch, yaw [m, rad]
+    valid: npt.NDArray[np.bool_]  # (N,) assembled and not singular
+
+
+@dataclass(frozen=True, slots=True)
 class Motion:
     """Velocities and accelerations of every coordinate at one state.
 
@@ -197,6 +210,26 @@ def inverse_kinematics_batch(geometry: Geometry, poses: npt.ArrayLike) -> IKBatc
                pose6, joints, s, q, ok)
     ok &= np.isfinite(arr).all(axis=1)
     return IKBatch(_ro(s), _ro(pose6), _ro(q), _ro(joints), _ro(ok))
+
+
+def joint_samples(geometry: Geometry, poses: npt.ArrayLike, rates: npt.ArrayLike,
+                  accels: npt.ArrayLike) -> JointSamples:
+    """Exact s, ṡ, s̈ of N task-space samples (heave, roll, pitch), their rates and accelerations.
+
+    The batched form of IK plus :func:`motion_from_task`; rows that cannot be assembled (or
+    sit on a constraint singularity) are NaN with ``valid`` False.
+    """
+    p = np.ascontiguousarray(poses, dtype=np.float64)
+    v = np.ascontiguousarray(rates, dtype=np.float64)
+    a = np.ascontiguousarray(accels, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or v.shape != p.shape or a.shape != p.shape:
+        raise KinematicsError(f"poses, rates and accels must all have shape (N, 3), got {p.shape}, {v.shape}, {a.shape}")
+    n = p.shape[0]
+    pose6, s, sd, sdd = np.empty((n, 6)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    ok = np.empty(n, dtype=np.bool_)
+    K.task_to_joint_batch(p, v, a, geometry.base_radius, geometry.platform_radius, geometry.rod_length,
+                          pose6, s, sd, sdd, ok)
+    return JointSamples(_ro(s), _ro(sd), _ro(sdd), _ro(pose6), _ro(ok))
 
 
 def forward_kinematics(geometry: Geometry, sliders: npt.ArrayLike,
