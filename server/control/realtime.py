@@ -1,0 +1,83 @@
+"""Ask the OS for real-time treatment: SCHED_FIFO, CPU affinity, locked memory, no GC pauses.
+
+Each request may be refused (no CAP_SYS_NICE, a container, a one-CPU machine); each outcome
+is reported in one log line and the loop runs regardless.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import logging
+import os
+from dataclasses import dataclass
+
+__all__ = ["RealtimeReport", "configure_realtime"]
+
+log = logging.getLogger("prs3.realtime")
+
+_MCL_CURRENT, _MCL_FUTURE = 1, 2
+
+
+@dataclass(frozen=True)
+class RealtimeReport:
+    """What the OS granted: each field True when granted, with the reason when not."""
+
+    fifo: bool
+    affinity: bool
+    memory_locked: bool
+    gc_disabled: bool
+    notes: tuple[str, ...]
+
+
+def configure_realtime(*, priority: int = 80, cpu: int | None = None, lock_memory: bool = True,
+                       disable_gc: bool = True) -> RealtimeReport:
+    """Apply the real-time settings to the calling process.
+
+    Args:
+        priority: SCHED_FIFO priority (1–99).
+        cpu: CPU to pin to; ``None``: the last CPU, leaving CPU 0 to the front end.
+        lock_memory: mlockall(MCL_CURRENT | MCL_FUTURE), so no page fault stalls the loop.
+        disable_gc: gc.freeze() then gc.disable(): the loop's steady state allocates only
+            short-lived objects that reference counting frees; a collector pass would be a
+            multi-millisecond pause.
+    """
+    notes: list[str] = []
+    fifo = affinity = locked = False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        fifo = True
+        notes.append(f"SCHED_FIFO priority {priority}")
+    except (PermissionError, OSError, AttributeError) as exc:
+        notes.append(f"SCHED_FIFO refused ({exc}); running under the default scheduler")
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+        target = cpus[-1] if cpu is None else cpu
+        if len(cpus) > 1 or cpu is not None:
+            os.sched_setaffinity(0, {target})
+            affinity = True
+            notes.append(f"pinned to CPU {target}")
+        else:
+            notes.append("one CPU available; not pinned")
+    except (OSError, AttributeError, ValueError) as exc:
+        notes.append(f"CPU affinity refused ({exc})")
+    if lock_memory:
+        libc_name = ctypes.util.find_library("c")
+        try:
+            libc = ctypes.CDLL(libc_name, use_errno=True)
+            if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+                locked = True
+                notes.append("memory locked (mlockall)")
+            else:
+                notes.append(f"mlockall refused (errno {ctypes.get_errno()})")
+        except OSError as exc:
+            notes.append(f"mlockall unavailable ({exc})")
+    if disable_gc:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        notes.append("garbage collector frozen and disabled")
+    for n in notes:
+        log.info("realtime: %s", n)
+    return RealtimeReport(fifo, affinity, locked, disable_gc, tuple(notes))

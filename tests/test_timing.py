@@ -1,0 +1,81 @@
+"""Loop timing (server.control.timing): deadlines, re-sync after overruns, histograms."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from server.control.timing import Histogram, PeriodicTimer
+
+
+class FakeClock:
+    """A clock the test advances; sleeping advances it too."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        self.t += 1e-7  # every reading costs a little time, as a real clock does
+        return self.t
+
+
+def test_timer_keeps_absolute_deadlines(monkeypatch):
+    """Deadlines are t0 + k·T: wake-ups do not drift even when each cycle does work."""
+    clock = FakeClock()
+    monkeypatch.setattr("server.control.timing.time.sleep", lambda s: setattr(clock, "t", clock.t + s))
+    timer = PeriodicTimer(1e-3, spin=2e-4, clock=clock)
+    t0 = timer.start()
+    for k in range(1, 101):
+        clock.t += 3e-4  # the cycle's work
+        w = timer.wait()
+        assert 0.0 <= w.lateness < 1e-6 and not w.overrun
+    assert w.now == pytest.approx(t0 + 0.1, abs=1e-6)
+    assert timer.summary().overruns == 0
+
+
+def test_overrun_resyncs_without_catch_up_burst(monkeypatch):
+    """A 5 ms stall counts one overrun, re-syncs the deadline, and reports the true period."""
+    clock = FakeClock()
+    monkeypatch.setattr("server.control.timing.time.sleep", lambda s: setattr(clock, "t", clock.t + s))
+    timer = PeriodicTimer(1e-3, clock=clock)
+    timer.start()
+    timer.wait()
+    clock.t += 5e-3  # a stall
+    w = timer.wait()
+    assert w.overrun and w.dt == pytest.approx(5e-3, rel=0.05)
+    nxt = timer.wait()
+    assert not nxt.overrun and nxt.dt == pytest.approx(1e-3, rel=0.01)  # no zero-length catch-up cycle
+    s = timer.summary()
+    assert s.overruns == 1 and s.late_over_2ms == 1 and s.cycles == 3
+
+
+def test_histogram_percentiles():
+    """Percentiles of the 1 µs histogram match numpy's on the same data to one bin."""
+    rng = np.random.default_rng(9)
+    data = rng.exponential(40.0, 10000)
+    h = Histogram(limit_us=1000)
+    for v in data:
+        h.add(float(v))
+    for q in (50, 99):
+        assert abs(h.percentile(q) - np.percentile(data, q)) <= 1.5
+    assert h.max_us == pytest.approx(data.max())
+    assert h.fraction_above(100.0) == pytest.approx((data >= 101).mean(), abs=0.01)
+    assert math.isnan(Histogram().percentile(50))
+
+
+def test_real_timer_runs_short_periods():
+    """The real clock path: 50 periods of 1 ms take about 50 ms and count every cycle."""
+    timer = PeriodicTimer(1e-3)
+    t0 = timer.start()
+    for _ in range(50):
+        w = timer.wait()
+    assert w.now - t0 == pytest.approx(0.05, abs=0.02)
+    assert timer.summary().cycles == 50
+
+
+def test_bad_period_refused():
+    """A non-positive period is refused with its unit."""
+    with pytest.raises(ValueError, match=r"\[s\]"):
+        PeriodicTimer(0.0)
