@@ -125,8 +125,10 @@ def _ro(a: np.ndarray) -> np.ndarray:
 class Controller(abc.ABC):
     """Base of every control law (built-in or external).
 
-    A subclass sets the class attributes and implements :meth:`compute`; it may override
-    :meth:`_absorb` (bumpless switch into an integrator) and :meth:`_reset_state`.
+    A subclass sets the class attributes and implements :meth:`compute`, reading its gains
+    from ``self.k`` (name -> 3-vector in effect this period) and the model from
+    ``self.model``; it may override :meth:`_absorb` (bumpless switch into an integrator) and
+    :meth:`_reset_state`.
 
     Class attributes:
         name: registry key (lower case, hyphens), e.g. ``"pd-g"``.
@@ -181,7 +183,8 @@ class Controller(abc.ABC):
         self.friction_compensation: FrictionCompensation = friction_compensation
         self.transfer_time = float(transfer_time)
         self._gains = GainSet(self.gain_specs, gains, owner=label, ramp_time=gain_ramp)
-        self._k = self._gains.current
+        self.k: dict[str, Array] = self._gains.current
+        """Gains in effect this period by name (3-vectors, ramped in place; laws read, never write)."""
         self._flo, self._fhi = force_limit(drive)
         self._fpv = drive.force_per_volt
         self._saturation = np.zeros(3)
@@ -263,7 +266,7 @@ class Controller(abc.ABC):
     @property
     def gains_now(self) -> dict[str, Array]:
         """The gains in effect this period (differ from :attr:`gains` during a ramp)."""
-        return {k: _ro(v.copy()) for k, v in self._k.items()}
+        return {k: _ro(v.copy()) for k, v in self.k.items()}
 
     def set_gains(self, gains: Mapping[str, Any], *, ramp: float | None = None) -> None:
         """Change gains while running, bumplessly (validated; on error nothing changes).

@@ -40,7 +40,7 @@ class InverseDynamics(Controller):
     gain_specs = (KP, KD)
 
     def compute(self, t: float, dt: float, state: JointState, reference: JointReference) -> Array:
-        k = self._k
+        k = self.k
         q, qdot = state.position, state.velocity
         m = self.model.terms(q, qdot, pose=state.pose)  # type: ignore[union-attr]
         v = -k["kd"] * qdot - k["kp"] * (q - reference.position)
@@ -58,7 +58,7 @@ class InverseDynamicsTracking(Controller):
     tracking = True
 
     def compute(self, t: float, dt: float, state: JointState, reference: JointReference) -> Array:
-        k = self._k
+        k = self.k
         q, qdot = state.position, state.velocity
         m = self.model.terms(q, qdot, pose=state.pose)  # type: ignore[union-attr]
         v = reference.acceleration - k["kd"] * (qdot - reference.velocity) - k["kp"] * (q - reference.position)
@@ -85,7 +85,7 @@ class InverseDynamicsIntegral(Controller):
         self.integrator = Integrator()
 
     def compute(self, t: float, dt: float, state: JointState, reference: JointReference) -> Array:
-        k = self._k
+        k = self.k
         q, qdot = state.position, state.velocity
         m = self.model.terms(q, qdot, pose=state.pose)  # type: ignore[union-attr]
         e = q - reference.position
@@ -97,7 +97,7 @@ class InverseDynamicsIntegral(Controller):
         # τ = M·(v0 − I) + ...: the output rises by δ when I falls by M⁻¹·δ.
         mass = self.model.terms(state.position, state.velocity, pose=state.pose).M  # type: ignore[union-attr]
         leftover = self.integrator.set(self.integrator.value - np.linalg.solve(mass, delta),
-                                       self._k["i_limit"])
+                                       self.k["i_limit"])
         return -(mass @ leftover)
 
     def _reset_state(self) -> None:

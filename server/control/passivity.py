@@ -49,7 +49,7 @@ class PDG(Controller):
     gain_specs = (KP, KD)
 
     def compute(self, t: float, dt: float, state: JointState, reference: JointReference) -> Array:
-        k = self._k
+        k = self.k
         gravity = self.model.gravity(state.position, pose=state.pose)  # type: ignore[union-attr]
         return gravity - k["kp"] * (state.position - reference.position) - k["kd"] * state.velocity
 
@@ -78,7 +78,7 @@ class PDG0(Controller):
         if key != self._g0_key:
             self._g0 = np.array(self.model.gravity(np.array(qd, dtype=np.float64)))  # type: ignore[union-attr]
             self._g0_key = key
-        k = self._k
+        k = self.k
         return self._g0 - k["kp"] * (state.position - qd) - k["kd"] * state.velocity
 
     def _reset_state(self) -> None:
@@ -104,14 +104,14 @@ class PID(Controller):
         self.integrator = Integrator()
 
     def compute(self, t: float, dt: float, state: JointState, reference: JointReference) -> Array:
-        k = self._k
+        k = self.k
         e = state.position - reference.position
         integral = self.integrator.step(k["ki"], e, dt, k["i_limit"], self._saturation)
         return -k["kp"] * e - k["kd"] * state.velocity - integral
 
     def _absorb(self, delta: Array, state: JointState, reference: JointReference) -> Array:
         # τ = ... − I: the output rises by δ when I falls by δ.
-        return -self.integrator.set(self.integrator.value - delta, self._k["i_limit"])
+        return -self.integrator.set(self.integrator.value - delta, self.k["i_limit"])
 
     def _reset_state(self) -> None:
         self.integrator.reset()
@@ -128,7 +128,7 @@ class PadenPanja(Controller):
     tracking = True
 
     def compute(self, t: float, dt: float, state: JointState, reference: JointReference) -> Array:
-        k = self._k
+        k = self.k
         q, qdot = state.position, state.velocity
         m = self.model.terms(q, qdot, pose=state.pose)  # type: ignore[union-attr]
         e = q - reference.position
@@ -152,7 +152,7 @@ class SlotineLi(Controller):
     tracking = True
 
     def compute(self, t: float, dt: float, state: JointState, reference: JointReference) -> Array:
-        k = self._k
+        k = self.k
         q, qdot = state.position, state.velocity
         m = self.model.terms(q, qdot, pose=state.pose)  # type: ignore[union-attr]
         lam = k["lambda"]
@@ -173,7 +173,7 @@ class SadeghHorowitz(Controller):
     tracking = True
 
     def compute(self, t: float, dt: float, state: JointState, reference: JointReference) -> Array:
-        k = self._k
+        k = self.k
         q, qdot = state.position, state.velocity
         m = self.model.terms(q, qdot, pose=state.pose)  # type: ignore[union-attr]
         lam = k["lambda"]

@@ -54,8 +54,8 @@ _NAME = re.compile(r"^[a-z][a-z0-9]*(-[a-z0-9]+)*$")
 
 
 def normalize_name(name: str) -> str:
-    """Registry key of a controller name: lower case, ``_``, ``+`` and spaces as hyphens."""
-    return re.sub(r"[\s_+]+", "-", name.strip().lower()).strip("-")
+    """Registry key of a controller name: lower case; ``_``, ``+``, dashes and spaces as hyphens."""
+    return re.sub(r"[\s_+\u2010-\u2015-]+", "-", name.strip().lower()).strip("-")
 
 
 def check_controller_class(cls: Any, *, source: str = "") -> type[Controller]:
