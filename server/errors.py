@@ -11,6 +11,7 @@ __all__ = [
     "ConfigError",
     "ControllerError",
     "ConvergenceError",
+    "DynamicsError",
     "InvalidGain",
     "KinematicsError",
     "Prs3Error",
@@ -99,3 +100,7 @@ class SharedStateError(Prs3Error, RuntimeError):
 
 class RunFileError(Prs3Error, ValueError):
     """A run file (recording) is missing, incomplete or not a prs3 recording."""
+
+
+class DynamicsError(Prs3Error, ValueError):
+    """A dynamics or simulator input is malformed or out of bounds (field, unit, bound named)."""

@@ -1,4 +1,4 @@
-"""The robot object: parameters plus the kinematics (and, later, dynamics) bound to them."""
+"""The robot object: parameters plus the kinematics and dynamics bound to them."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import numpy.typing as npt
 
 from server.errors import UnreachableError
 from server.model import kinematics as kin
+from server.model.dynamics import DynamicModel
 from server.model.params import RobotParams, load_params
 from server.model.workspace import Reachability, WorkspaceMap, check_pose, workspace_map
 
@@ -28,6 +29,8 @@ class Robot:
         self.geometry = params.geometry
         home = kin.inverse_kinematics(self.geometry, params.geometry.home_heave, 0.0, 0.0)
         self.home = home
+        self.dynamics = DynamicModel.from_params(params)
+        """Nominal dynamic model of the robot file (M, C, G, friction; paper eqs. 11–18)."""
 
     def __repr__(self) -> str:
         return f"Robot({self.params.name!r})"
@@ -66,6 +69,17 @@ class Robot:
         """J with (ż, γ̇, β̇) = J·ṡ at a pose."""
         ik = kin.inverse_kinematics(self.geometry, heave, roll, pitch)
         return kin.velocity_jacobians(self.geometry, ik.pose6, ik.sliders)[0]
+
+    # -- dynamics ----------------------------------------------------------------------------
+    def inverse_dynamics(self, s: npt.ArrayLike, sd: npt.ArrayLike, sdd: npt.ArrayLike, *,
+                         pose: kin.FKSolution | None = None, friction: bool = True) -> np.ndarray:
+        """Slider forces F [N] for s [m], ṡ [m/s], s̈ [m/s²] (eq. 11, nominal model)."""
+        return self.dynamics.inverse_dynamics(s, sd, sdd, pose=pose, friction=friction)
+
+    def forward_dynamics(self, s: npt.ArrayLike, sd: npt.ArrayLike, F: npt.ArrayLike, *,
+                         pose: kin.FKSolution | None = None, friction: bool = True) -> np.ndarray:
+        """Slider accelerations s̈ [m/s²] under forces F [N] (eq. 11, nominal model)."""
+        return self.dynamics.forward_dynamics(s, sd, F, pose=pose, friction=friction)
 
     # -- workspace -------------------------------------------------------------------------
     def reachable(self, heave: float, roll: float, pitch: float) -> Reachability:
