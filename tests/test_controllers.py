@@ -127,12 +127,11 @@ def test_integral_term_is_clamped_to_its_limit():
 
 class _PIDWithoutConditionalIntegration(PID):
     def compute(self, t, dt, state, reference):
-        saved = self._saturation.copy()
-        self._saturation[:] = 0.0
+        saved, self.saturated_last = self.saturated_last, None  # integrate regardless of saturation
         try:
             return super().compute(t, dt, state, reference)
         finally:
-            self._saturation[:] = saved
+            self.saturated_last = saved
 
 
 def _saturating_step(cls):

@@ -188,6 +188,9 @@ class Controller(abc.ABC):
         self._flo, self._fhi = force_limit(drive)
         self._fpv = drive.force_per_volt
         self._saturation = np.zeros(3)
+        self.saturated_last: Array | None = None
+        """+1/−1/0 per joint if some joint saturated last period, else ``None`` (the cheap
+        test integral terms use for conditional integration)."""
         self._offset = np.zeros(3)
         self._offset_left = 0.0
         self._raw: Array | None = None
@@ -227,11 +230,19 @@ class Controller(abc.ABC):
         if self._offset_left > 0.0:
             raw = raw + self._offset * (self._offset_left / self.transfer_time)
             self._offset_left = max(0.0, self._offset_left - dt)
-        sat = self._saturation
-        sat[:] = 0.0
-        sat[raw > self._fhi] = 1.0
-        sat[raw < self._flo] = -1.0
-        forces = _ro(np.clip(raw, self._flo, self._fhi))
+        # Plain floats: on 3 elements this is ~3x cheaper than np.clip plus masks.
+        lo, hi = self._flo, self._fhi
+        a, b, c = raw.tolist()
+        if lo <= a <= hi and lo <= b <= hi and lo <= c <= hi:
+            forces = raw.copy()
+            if self.saturated_last is not None:
+                self._saturation[:] = 0.0
+                self.saturated_last = None
+        else:  # NaN lands here too, and passes through unclipped for the safety layer to catch
+            self._saturation[:] = ((a > hi) - (a < lo), (b > hi) - (b < lo), (c > hi) - (c < lo))
+            self.saturated_last = self._saturation
+            forces = np.array((min(max(a, lo), hi), min(max(b, lo), hi), min(max(c, lo), hi)))
+        forces.setflags(write=False)
         self._raw, self._forces = raw, forces
         return forces
 
@@ -309,6 +320,7 @@ class Controller(abc.ABC):
     def reset(self) -> None:
         """Forget internal state (integrators, switch offset, saturation); keep the gains."""
         self._saturation[:] = 0.0
+        self.saturated_last = None
         self._offset[:] = 0.0
         self._offset_left = 0.0
         self._raw = self._forces = None

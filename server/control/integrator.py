@@ -32,7 +32,7 @@ class Integrator:
         self.value: Array = np.zeros(3)
         self._rate: Array = np.zeros(3)
 
-    def step(self, ki: Array, e: Array, dt: float, limit: Array, saturation: Array) -> Array:
+    def step(self, ki: Array, e: Array, dt: float, limit: Array, saturation: Array | None) -> Array:
         """Advance by one period and return the term (a view of the state).
 
         Args:
@@ -40,14 +40,17 @@ class Integrator:
             e: position error q − q_d [m].
             dt: measured period [s].
             limit: clamp of |I| per joint [law units].
-            saturation: +1 / −1 where the output saturated high / low last period, else 0.
+            saturation: +1 / −1 where the output saturated high / low last period, else 0;
+                ``None`` when no joint saturated (the common case, skipped cheaply).
         """
         rate = np.multiply(ki, e, out=self._rate)
-        # Windup: saturated high (+1) while the term would grow the output (rate < 0).
-        rate[saturation * rate < 0.0] = 0.0
-        self.value += rate * dt
-        np.clip(self.value, -limit, limit, out=self.value)
-        return self.value
+        if saturation is not None:
+            # Windup: saturated high (+1) while the term would grow the output (rate < 0).
+            rate[saturation * rate < 0.0] = 0.0
+        value = self.value
+        value += rate * dt
+        np.minimum(np.maximum(value, -limit, out=value), limit, out=value)
+        return value
 
     def set(self, value: npt.ArrayLike, limit: Array) -> Array:
         """Set the term (clamped to ``limit``); returns the part of ``value`` that did not fit."""

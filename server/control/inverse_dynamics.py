@@ -89,7 +89,7 @@ class InverseDynamicsIntegral(Controller):
         q, qdot = state.position, state.velocity
         m = self.model.terms(q, qdot, pose=state.pose)  # type: ignore[union-attr]
         e = q - reference.position
-        integral = self.integrator.step(k["ki"], e, dt, k["i_limit"], self._saturation)
+        integral = self.integrator.step(k["ki"], e, dt, k["i_limit"], self.saturated_last)
         v = reference.acceleration - k["kd"] * (qdot - reference.velocity) - k["kp"] * e - integral
         return m.M @ v + m.C @ qdot + m.G
 

@@ -106,7 +106,7 @@ class PID(Controller):
     def compute(self, t: float, dt: float, state: JointState, reference: JointReference) -> Array:
         k = self.k
         e = state.position - reference.position
-        integral = self.integrator.step(k["ki"], e, dt, k["i_limit"], self._saturation)
+        integral = self.integrator.step(k["ki"], e, dt, k["i_limit"], self.saturated_last)
         return -k["kp"] * e - k["kd"] * state.velocity - integral
 
     def _absorb(self, delta: Array, state: JointState, reference: JointReference) -> Array:
