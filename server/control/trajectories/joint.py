@@ -84,9 +84,9 @@ class JointTrajectory:
         return float(self.t[-1])
 
     def at(self, k: int) -> JointReference:
-        """Sample ``k`` (clamped to the grid; past the end the last sample, at rest)."""
+        """Sample ``k`` (clamped to the grid; past the end the last position, at rest)."""
         n = self.t.shape[0]
-        if k >= n - 1:
+        if k >= n:
             return JointReference.hold(self.position[n - 1])
         k = max(k, 0)
         return JointReference(self.position[k], self.velocity[k], self.acceleration[k])
@@ -98,7 +98,7 @@ class JointTrajectory:
         k = math.floor(x + 1e-9)
         frac = x - k
         if frac <= 1e-9 or k < 0 or k >= self.t.shape[0] - 1:
-            return self.at(k)
+            return self.at(k if k < self.t.shape[0] - 1 or frac <= 1e-9 else k + 1)
         h = self.period
         p0, p1 = self.position[k], self.position[k + 1]
         v0, v1 = self.velocity[k], self.velocity[k + 1]
