@@ -12,6 +12,7 @@ __all__ = ["register"]
 # name -> (module under server.bench, help). A benchmark module offers
 # run(robot, **options) -> dict and report(dict) -> str.
 BENCHMARKS: dict[str, str] = {
+    "control": "one full control step per law (FK, velocities, model, law, volts)",
     "kinematics": "warm FK, single IK, batched IK throughput",
 }
 
