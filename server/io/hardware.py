@@ -228,6 +228,12 @@ class HardwareInterface(abc.ABC):
         return self.encoders.positions
 
     @property
+    def raw_counts(self) -> tuple[int, int, int]:
+        """The counters' raw values of the last read [count] (for recording)."""
+        r = self._raw
+        return (r[0], r[1], r[2])
+
+    @property
     def max_count_step(self) -> int:
         """Largest |count change| of any encoder in the last read [count]."""
         return self.encoders.max_step
