@@ -1,0 +1,389 @@
+"""State shared by the control process and the front end (multiprocessing.shared_memory).
+
+One named block holds:
+
+1. a header (magic, layout version and hash, capacity) that :meth:`SharedState.attach`
+   validates, so a front end never misreads a block of another prs3 version;
+2. the latest **snapshot**, one :data:`RECORD_DTYPE` record under a sequence lock: the
+   writer makes ``seq`` odd, writes, makes it even again; a reader copies the record between
+   two reads of the same even ``seq`` and retries otherwise, so it never keeps a torn state;
+3. the full-rate **history ring** of ``capacity`` records and the count of records written;
+   a :class:`RingReader` (the recorder) copies every record it has not seen, and counts as
+   lost whatever the writer overwrote before it got there;
+4. a **heartbeat** slot the front end stamps with its monotonic clock (the loop parks the
+   platform when it grows old).
+
+The control process creates the block (:meth:`SharedState.create`) and writes one record a
+cycle (:meth:`SharedState.publish`, about 2 µs); any number of readers attach by name,
+also after a restart. Ordering: the seqlock relies on stores and loads not being reordered
+with each other, which x86-64 guarantees (each numpy store/copy is a separate C call).
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import time
+import zlib
+from multiprocessing import resource_tracker, shared_memory
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from server.errors import SharedStateError
+
+__all__ = ["DEFAULT_CAPACITY", "DEFAULT_NAME", "FIELD_UNITS", "HEARTBEAT_DTYPE", "LAYOUT_VERSION", "RECORD_DTYPE",
+           "RingReader", "SharedState", "layout_hash"]
+
+DEFAULT_NAME = "prs3_state"
+DEFAULT_CAPACITY = 1 << 15
+"""History records kept: 32.8 s at 1 kHz (about 7 MB)."""
+LAYOUT_VERSION = 1
+
+_V3 = (3,)
+RECORD_DTYPE = np.dtype([
+    ("index", "<u8"),          # sample number since the loop started
+    ("t", "<f8"),              # loop time of the cycle [s]
+    ("period", "<f8"),         # measured period [s]
+    ("compute", "<f8"),        # compute time of the cycle [s]
+    ("late", "<f8"),           # wake-up lateness against the deadline [s]
+    ("slider_ref", "<f8", _V3),  # slider references [m]
+    ("pose_ref", "<f8", _V3),  # pose reference heave [m], roll, pitch [rad]
+    ("sliders", "<f8", _V3),   # measured slider heights [m]
+    ("slider_vel", "<f8", _V3),  # estimated slider speeds [m/s]
+    ("pose", "<f8", _V3),      # measured pose (FK) heave [m], roll, pitch [rad]
+    ("forces", "<f8", _V3),    # controller forces [N]
+    ("volts", "<f8", _V3),     # volts sent to the DAC [V]
+    ("overruns", "<u4"),       # overruns since the loop started
+    ("controller", "<i2"),     # controller id (the run's metadata names them)
+    ("state", "<i1"),          # SafetyState.code
+    ("flags", "<u1"),          # bit 0..2: slider i saturated; bit 7: late cycle
+])
+"""One control cycle: the snapshot and every history record (defined here only)."""
+
+FIELD_UNITS: dict[str, str] = {
+    "index": "", "t": "s", "period": "s", "compute": "s", "late": "s", "slider_ref": "m",
+    "pose_ref": "m,rad,rad", "sliders": "m", "slider_vel": "m/s", "pose": "m,rad,rad", "forces": "N",
+    "volts": "V", "overruns": "", "controller": "", "state": "", "flags": "",
+}
+"""Unit of every record field (for run files and the console)."""
+
+HEARTBEAT_DTYPE = np.dtype([("t", "<f8"), ("count", "<u8"), ("pid", "<u8")])
+
+_STRUCT_CODES = {"<u8": "Q", "<f8": "d", "<u4": "I", "<i2": "h", "<i1": "b", "|i1": "b", "<u1": "B", "|u1": "B"}
+_MAGIC = b"PRS3SHM\0"
+_HEADER = struct.Struct("<8sIIQQdQ")  # magic, version, record size, capacity, layout hash, created, pid
+_SEQ_AT, _SNAP_AT, _HB_AT, _WIDX_AT, _RING_AT = 64, 128, 384, 448, 512
+
+
+def _struct_format(dtype: np.dtype) -> str:
+    parts = []
+    for name in dtype.names:
+        sub, _ = dtype.fields[name]
+        base, shape = (sub.subdtype if sub.subdtype else (sub, ()))
+        count = int(np.prod(shape)) if shape else 1
+        parts.append(f"{count if count > 1 else ''}{_STRUCT_CODES[base.str]}")
+    return "<" + "".join(parts)
+
+
+def layout_hash() -> int:
+    """Fingerprint of the record and heartbeat layouts (attach refuses another one)."""
+    text = repr(RECORD_DTYPE.descr) + repr(HEARTBEAT_DTYPE.descr) + repr((_SEQ_AT, _SNAP_AT, _HB_AT, _WIDX_AT, _RING_AT))
+    return zlib.crc32(text.encode())
+
+
+_RECORD = struct.Struct(_struct_format(RECORD_DTYPE))
+if _RECORD.size != RECORD_DTYPE.itemsize or RECORD_DTYPE.itemsize % 8 or _SNAP_AT + RECORD_DTYPE.itemsize > _HB_AT:
+    raise SharedStateError("RECORD_DTYPE and its struct layout disagree")  # pragma: no cover
+
+
+def _items(x: Any) -> Any:
+    # Unpacking a numpy array makes a numpy scalar per item (~10x a float); tolist() does not.
+    return x.tolist() if isinstance(x, np.ndarray) else x
+
+
+def _open_untracked(name: str) -> shared_memory.SharedMemory:
+    """Attach without registering with the resource tracker.
+
+    Before Python 3.13 every attach registers the block, and the tracker unlinks it when the
+    attaching process exits (bpo-39959): a front end that exits would destroy the loop's block.
+    """
+    try:
+        return shared_memory.SharedMemory(name, track=False)  # type: ignore[call-arg]  # 3.13+
+    except TypeError:
+        pass
+    register = resource_tracker.register
+    resource_tracker.register = lambda *args, **kwargs: None  # type: ignore[assignment]
+    try:
+        return shared_memory.SharedMemory(name)
+    finally:
+        resource_tracker.register = register  # type: ignore[assignment]
+
+
+class SharedState:
+    """The shared block; use :meth:`create` (control process) or :meth:`attach` (readers)."""
+
+    def __init__(self, shm: shared_memory.SharedMemory, *, owner: bool) -> None:
+        self._shm = shm
+        self.owner = owner
+        self.name = shm.name
+        magic, version, size, capacity, lhash, created, pid = _HEADER.unpack_from(shm.buf, 0)
+        self.capacity = int(capacity)
+        self.created = created
+        self.owner_pid = int(pid)
+        buf = shm.buf
+        self._buf = buf
+        self._seq = np.ndarray((1,), "<u8", buf, _SEQ_AT)
+        self._snap = np.ndarray((1,), RECORD_DTYPE, buf, _SNAP_AT)
+        self._hb = np.ndarray((1,), HEARTBEAT_DTYPE, buf, _HB_AT)
+        self._widx = np.ndarray((1,), "<u8", buf, _WIDX_AT)
+        self._ring = np.ndarray((self.capacity,), RECORD_DTYPE, buf, _RING_AT)
+        self._size = RECORD_DTYPE.itemsize
+        # Word views for the writer's hot path (a memoryview item store is ~10x cheaper than numpy's).
+        self._seq_word = buf[_SEQ_AT:_SEQ_AT + 8].cast("Q")
+        self._widx_word = buf[_WIDX_AT:_WIDX_AT + 8].cast("Q")
+
+    # -- lifetime ----------------------------------------------------------------------------
+    @classmethod
+    def create(cls, name: str = DEFAULT_NAME, *, capacity: int = DEFAULT_CAPACITY,
+               replace: bool = False) -> SharedState:
+        """Create the block (control process). ``replace`` unlinks a stale block of that name first.
+
+        Raises:
+            SharedStateError: the name is taken (another loop runs) and ``replace`` is False.
+        """
+        if capacity < 2:
+            raise SharedStateError(f"capacity must be >= 2 records, got {capacity}")
+        size = _RING_AT + capacity * RECORD_DTYPE.itemsize
+        if replace:
+            try:
+                stale = _open_untracked(name)
+            except FileNotFoundError:
+                pass
+            else:
+                stale.close()
+                stale.unlink()
+        try:
+            shm = shared_memory.SharedMemory(name, create=True, size=size)
+        except FileExistsError:
+            raise SharedStateError(f"shared state {name!r} exists: another control loop runs "
+                                   f"(or a crashed one left it; create(..., replace=True))") from None
+        shm.buf[:_RING_AT] = bytes(_RING_AT)
+        _HEADER.pack_into(shm.buf, 0, _MAGIC, LAYOUT_VERSION, RECORD_DTYPE.itemsize, capacity, layout_hash(),
+                          time.time(), os.getpid())
+        return cls(shm, owner=True)
+
+    @classmethod
+    def attach(cls, name: str = DEFAULT_NAME) -> SharedState:
+        """Attach to a running loop's block by name and check its layout.
+
+        Raises:
+            SharedStateError: no such block, or not a prs3 block of this layout.
+        """
+        try:
+            shm = _open_untracked(name)
+        except FileNotFoundError:
+            raise SharedStateError(f"no shared state {name!r}: is the control loop running?") from None
+        try:
+            cls._validate(shm)
+        except SharedStateError:
+            shm.close()
+            raise
+        return cls(shm, owner=False)
+
+    @staticmethod
+    def _validate(shm: shared_memory.SharedMemory) -> None:
+        if shm.size < _RING_AT:
+            raise SharedStateError(f"shared block {shm.name!r} is {shm.size} bytes: not a prs3 state block")
+        magic, version, size, capacity, lhash, _, _ = _HEADER.unpack_from(shm.buf, 0)
+        if magic != _MAGIC:
+            raise SharedStateError(f"shared block {shm.name!r} is not a prs3 state block (magic {magic!r})")
+        if version != LAYOUT_VERSION or size != RECORD_DTYPE.itemsize or lhash != layout_hash():
+            raise SharedStateError(f"shared block {shm.name!r} has layout version {version} (record {size} bytes, "
+                                   f"hash {lhash:#x}); this prs3 expects version {LAYOUT_VERSION} "
+                                   f"({RECORD_DTYPE.itemsize} bytes, hash {layout_hash():#x}): run loop and front "
+                                   f"end from the same prs3")
+        if shm.size < _RING_AT + capacity * size:
+            raise SharedStateError(f"shared block {shm.name!r} is shorter than its {capacity} records")
+
+    def close(self) -> None:
+        """Detach (the owner also unlinks the block)."""
+        if self._shm is None:
+            return
+        self._seq = self._snap = self._hb = self._widx = self._ring = None  # type: ignore[assignment]
+        self._seq_word.release()
+        self._widx_word.release()
+        self._buf = None  # type: ignore[assignment]
+        shm, self._shm = self._shm, None
+        shm.close()
+        if self.owner:
+            try:
+                shm.unlink()
+            except FileNotFoundError:
+                pass
+
+    def __del__(self) -> None:
+        # Release the views before the SharedMemory object is collected (else BufferError noise).
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    def __enter__(self) -> SharedState:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- writer (control process) ---------------------------------------------------------------
+    @property
+    def written(self) -> int:
+        """Records written since the block was created."""
+        return self._widx_word[0]
+
+    def publish(self, *, t: float, period: float, compute: float, late: float, slider_ref: Any, pose_ref: Any,
+                sliders: Any, slider_vel: Any, pose: Any, forces: Any, volts: Any, overruns: int,
+                controller: int, state: int, flags: int = 0) -> int:
+        """Write one cycle into the ring and the snapshot; returns its index.
+
+        3-vector arguments are any length-3 sequences (numpy arrays included), units as in
+        :data:`FIELD_UNITS`.
+        """
+        i = self._widx_word[0]
+        at = _RING_AT + (i % self.capacity) * self._size
+        _RECORD.pack_into(self._buf, at, i, t, period, compute, late, *_items(slider_ref), *_items(pose_ref),
+                          *_items(sliders), *_items(slider_vel), *_items(pose), *_items(forces), *_items(volts),
+                          overruns, controller, state, flags)
+        self._commit(i, at)
+        return i
+
+    def publish_record(self, record: np.void | npt.NDArray[Any]) -> int:
+        """Write one :data:`RECORD_DTYPE` record (its ``index`` is replaced); returns the index."""
+        i = int(self._widx[0])
+        slot = i % self.capacity
+        self._ring[slot] = record
+        self._ring["index"][slot] = i
+        self._commit(i, _RING_AT + slot * self._size)
+        return i
+
+    def publish_many(self, records: npt.NDArray[Any]) -> int:
+        """Write a batch of records (indices replaced); the snapshot is the last one. Returns the next index."""
+        n = len(records)
+        if n == 0:
+            return self.written
+        if n > self.capacity:
+            raise SharedStateError(f"batch of {n} records exceeds the ring's capacity {self.capacity}")
+        i = int(self._widx[0])
+        cap = self.capacity
+        first = i % cap
+        head = min(n, cap - first)
+        self._ring[first:first + head] = records[:head]
+        self._ring[first:first + head]["index"] = np.arange(i, i + head, dtype=np.uint64)
+        if head < n:
+            self._ring[:n - head] = records[head:]
+            self._ring[:n - head]["index"] = np.arange(i + head, i + n, dtype=np.uint64)
+        last = (i + n - 1) % cap
+        self._commit(i + n - 1, _RING_AT + last * self._size)
+        return i + n
+
+    def _commit(self, i: int, at: int) -> None:
+        seq = self._seq_word
+        s = seq[0]
+        seq[0] = s + 1  # odd: snapshot being written
+        buf = self._buf
+        buf[_SNAP_AT:_SNAP_AT + self._size] = buf[at:at + self._size]
+        seq[0] = s + 2  # even: snapshot consistent
+        self._widx_word[0] = i + 1  # publish the ring record last
+
+    # -- readers ----------------------------------------------------------------------------------
+    def snapshot(self, *, timeout: float = 0.1) -> np.void:
+        """A consistent copy of the latest record (never torn).
+
+        Raises:
+            SharedStateError: no consistent copy within ``timeout`` [s] (a writer stuck mid-write).
+        """
+        seq, snap = self._seq_word, self._snap
+        deadline = None
+        while True:
+            s1 = seq[0]
+            if not s1 & 1:
+                copy = snap.copy()
+                if seq[0] == s1:
+                    return copy[0]
+            if deadline is None:
+                deadline = time.monotonic() + timeout
+            elif time.monotonic() > deadline:
+                raise SharedStateError(f"no consistent snapshot within {timeout:g} s: writer stuck mid-write")
+
+    def beat(self, now: float | None = None) -> None:
+        """Front end: stamp the heartbeat with the monotonic clock [s]."""
+        hb = self._hb
+        hb["t"][0] = time.monotonic() if now is None else now
+        hb["pid"][0] = os.getpid()
+        hb["count"][0] += 1
+
+    def heartbeat(self) -> tuple[float, int]:
+        """(time of the last beat [s, monotonic], number of beats); (0.0, 0) before the first."""
+        hb = self._hb
+        return float(hb["t"][0]), int(hb["count"][0])
+
+    def heartbeat_age(self, now: float | None = None) -> float:
+        """Seconds since the last beat (inf before the first)."""
+        t, count = self.heartbeat()
+        if count == 0:
+            return float("inf")
+        return (time.monotonic() if now is None else now) - t
+
+    def reader(self, start: Literal["oldest", "latest"] = "latest") -> RingReader:
+        """A :class:`RingReader` from the oldest record still held or from the next one written."""
+        return RingReader(self, start=start)
+
+
+class RingReader:
+    """Copies every history record it has not seen; counts what the writer overwrote first.
+
+    The ring holds ``capacity`` records, but the slot being written is never trusted, so a
+    reader loses nothing while it stays less than ``capacity − 1`` records behind.
+    """
+
+    def __init__(self, state: SharedState, *, start: Literal["oldest", "latest"] = "latest") -> None:
+        self._state = state
+        written = state.written
+        self.next = max(0, written - state.capacity + 1) if start == "oldest" else written
+        """Index of the next record to read."""
+        self.lost = 0
+        """Records overwritten before they were read."""
+        self.read = 0
+        """Records handed out."""
+
+    @property
+    def behind(self) -> int:
+        """Records written but not read yet."""
+        return self._state.written - self.next
+
+    def drain(self, max_records: int | None = None) -> npt.NDArray[Any]:
+        """Copy the unread records (at most ``max_records``), oldest first."""
+        st = self._state
+        cap, ring = st.capacity, st._ring
+        w = st.written
+        start = self.next
+        if w - start > cap - 1:
+            self.lost += w - start - (cap - 1)
+            start = w - (cap - 1)
+        n = w - start if max_records is None else min(w - start, max_records)
+        a, b = start % cap, (start + n) % cap
+        if n == 0:
+            out = ring[:0].copy()
+        elif a < b:
+            out = ring[a:b].copy()
+        else:
+            out = np.concatenate((ring[a:], ring[:b]))
+        valid_from = st.written - cap + 1  # the slot being written now may be torn
+        if start < valid_from:
+            drop = min(valid_from - start, n)
+            self.lost += drop
+            out = out[drop:]
+        self.next = start + n
+        self.read += len(out)
+        return out
