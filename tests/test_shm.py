@@ -106,7 +106,7 @@ def test_snapshot_is_never_torn_under_concurrent_writes(name, seed):
 def test_torn_copies_are_detectable_without_the_lock(name):
     """Control for the test above: copying the record in two halves while a writer runs does tear."""
     with SharedState.create(name, capacity=64) as st:
-        writer = CTX.Process(target=_writer, args=(name, 3.0, 1.0))
+        writer = CTX.Process(target=_writer, args=(name, 1.5, 1.0))
         writer.start()
         while st.written == 0:
             time.sleep(0.01)

@@ -22,9 +22,27 @@ from typing import Any, ClassVar, Literal
 
 from server.errors import CommandError
 
-__all__ = ["COMMANDS", "Ack", "Command", "CommandChannel", "Disable", "EStop", "Enable", "Heartbeat", "Home",
-           "Jog", "Park", "Reject", "Reply", "Reset", "RunTrajectory", "SelectController", "SetGains", "Stop",
-           "check"]
+__all__ = [
+    "Ack",
+    "COMMANDS",
+    "Command",
+    "CommandChannel",
+    "Disable",
+    "EStop",
+    "Enable",
+    "Heartbeat",
+    "Home",
+    "Jog",
+    "Park",
+    "Reject",
+    "Reply",
+    "Reset",
+    "RunTrajectory",
+    "SelectController",
+    "SetGains",
+    "Stop",
+    "check",
+]
 
 _MAX_NAME = 64
 

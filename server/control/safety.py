@@ -53,8 +53,15 @@ import numpy.typing as npt
 from server.control.limits import LimitChecker, Limits, Violation
 from server.errors import SafetyError
 
-__all__ = ["OUTPUT_STATES", "TRANSITIONS", "UNHOMING_CAUSES", "Decision", "SafetyEvent", "SafetyState",
-           "Supervisor"]
+__all__ = [
+    "Decision",
+    "OUTPUT_STATES",
+    "SafetyEvent",
+    "SafetyState",
+    "Supervisor",
+    "TRANSITIONS",
+    "UNHOMING_CAUSES",
+]
 
 Array = npt.NDArray[np.float64]
 

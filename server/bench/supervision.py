@@ -1,0 +1,102 @@
+"""Per-cycle costs of the loop's plumbing: hardware interface, safety, shared state, commands.
+
+``python -m server.bench.supervision`` prints median/p99 per call on this machine. The
+hardware figure is the interface's own overhead (a backend whose primitives do nothing);
+a real card adds its driver calls.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+
+from server.bench._stats import Stats, time_calls
+from server.control.commands import CommandChannel
+from server.control.limits import Limits
+from server.control.reference_guard import JogLimiter, pose_code_function
+from server.control.safety import SafetyState, Supervisor
+from server.control.shm import RECORD_DTYPE, SharedState
+from server.io.hardware import HardwareInterface
+from server.model.params import RobotParams, load_params
+
+__all__ = ["run"]
+
+_RECORDS = np.zeros(1000, RECORD_DTYPE)
+
+
+class _NullBackend(HardwareInterface):
+    """Primitives that do nothing: what remains is the interface's own cost."""
+
+    def _open(self) -> None:
+        pass
+
+    def _close(self) -> None:
+        pass
+
+    def _read_counts(self, raw: list[int]) -> None:
+        raw[0] = raw[1] = raw[2] = 1000
+
+    def _write_volts(self, volts: Any) -> None:
+        pass
+
+    def _set_amplifiers(self, enabled: bool) -> None:
+        pass
+
+
+def run(params: RobotParams | None = None, *, n: int = 100_000) -> dict[str, Stats]:
+    """Time each per-cycle call ``n`` times; returns the statistics by label."""
+    p = params or load_params()
+    out: dict[str, Stats] = {}
+    hw = _NullBackend(p)
+    hw.configure()
+    hw.activate()
+    volts = np.array([1.0, -2.0, 0.5])
+
+    def io_cycle(k: int) -> None:
+        hw.read(k * 1e-3, 1e-3)
+        hw.set_command(volts)
+        hw.write(k * 1e-3, 1e-3)
+
+    out["hardware read+set_command+write"] = time_calls(io_cycle, n)
+    sup = Supervisor(Limits.from_params(p))
+    sup.set_homed(True)
+    sup.require(SafetyState.READY)
+    sup.require(SafetyState.RUNNING)
+    s = np.array([0.19, 0.19, 0.19])
+    sd = np.array([0.01, -0.02, 0.0])
+    ref = s + 0.001
+
+    def supervise(k: int) -> None:
+        sup.update(k * 1e-3, 1e-3, s, sd, volts, count_step=12, reference=ref, pose_code=0)
+        sup.gate(volts)
+
+    out["supervisor.update+gate"] = time_calls(supervise, n)
+    code = pose_code_function(p)
+    out["pose_code (workspace)"] = time_calls(lambda k: code(0.45, 0.01, -0.02), n)
+    jog = JogLimiter(p)
+    jog.start([p.geometry.home_heave, 0.0, 0.0])
+    jog.command([0.005, 0.02, 0.0], 0.0)
+    out["JogLimiter.step"] = time_calls(lambda k: jog.step(k * 1e-7, 1e-3), n)
+    name = f"prs3_bench_{os.getpid()}"
+    with SharedState.create(name, replace=True) as st, SharedState.attach(name) as front:
+        def publish(k: int) -> None:
+            st.publish(t=k * 1e-3, period=1e-3, compute=1e-4, late=1e-5, slider_ref=ref, pose_ref=s, sliders=s,
+                       slider_vel=sd, pose=s, forces=volts, volts=volts, overruns=0, controller=1, state=3)
+
+        out["shm publish"] = time_calls(publish, n)
+        out["shm snapshot (reader)"] = time_calls(lambda k: front.snapshot(), n)
+        reader = front.reader("oldest")
+        out["ring drain of 1000 records"] = time_calls(lambda k: (st.publish_many(_RECORDS), reader.drain()), 2000)
+    channel = CommandChannel()
+    try:
+        out["commands drain (empty queue)"] = time_calls(lambda k: channel.drain(lambda c: None), n)
+    finally:
+        channel.close()
+    return out
+
+
+if __name__ == "__main__":
+    for label, stats in run().items():
+        print(stats.line(label))
