@@ -1,0 +1,204 @@
+"""Conditions of the paper's experiments (§5) on the virtual robot, and their set-up.
+
+What makes the virtual experiments honest, as on the real robot: the control laws use a
+model the robot does not obey exactly (identified on the virtual robot by default, or read
+from a model file), and the virtual robot has friction with stiction, 12-bit DAC
+quantisation, 1 µm encoder quantisation (10 000 counts per 10 mm turn), a little force
+noise, and optionally a payload the model does not know. :class:`Conditions` states all of
+it; :func:`prepare` builds the model and the plant's parameters once for every run of an
+experiment, and :meth:`Setup.hardware` a fresh simulated backend per run.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from server.errors import ConfigError
+from server.io.sim import SimHardware
+from server.model.dynamics import DynamicModel, standard_parameters
+from server.model.params import RobotParams
+from server.model.robot import Robot
+
+__all__ = ["Conditions", "ModelSource", "Setup", "prepare"]
+
+ModelSource = Literal["identified", "file", "nominal", "perturbed"]
+_SOURCES: tuple[str, ...] = ("identified", "file", "nominal", "perturbed")
+
+
+@dataclass(frozen=True)
+class Conditions:
+    """How an experiment is run.
+
+    Attributes:
+        period: control period T [s] (paper: 0.010; ours: 0.001).
+        seed: seeds identification, the plant's encoder offsets and noise.
+        model: where the laws' dynamic model comes from: ``"identified"`` (run
+            identification on the virtual robot first), ``"file"`` (``model_file``),
+            ``"nominal"`` (the robot file's values: the plant's own model, less any
+            payload), ``"perturbed"`` (nominal with seeded relative errors of
+            ``perturbation`` on every inertial and friction parameter — the stand-in when
+            identification is not available).
+        model_file: identified-model file (``prs3 identify``) when ``model == "file"``.
+        payload_mismatch: payload on the platform that the model does not know [kg].
+        static_friction_ratio: breakaway force / Coulomb friction of the plant (stiction).
+        force_noise: white force noise on each slider, standard deviation [N].
+        force_noise_relative: drive-force noise as a fraction of the force (std).
+        perturbation: relative parameter error of the ``"perturbed"`` model (std).
+    """
+
+    period: float = 0.001
+    seed: int = 0
+    model: ModelSource = "identified"
+    model_file: str | None = None
+    payload_mismatch: float = 0.0
+    static_friction_ratio: float = 1.3
+    force_noise: float = 0.5
+    force_noise_relative: float = 0.005
+    perturbation: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.period) and 0.0 < self.period <= 0.05):
+            raise ConfigError(f"period must be in (0, 0.05] [s], got {self.period!r}")
+        if self.model not in _SOURCES:
+            raise ConfigError(f"model must be one of {', '.join(_SOURCES)}, got {self.model!r}")
+        if self.model == "file" and not self.model_file:
+            raise ConfigError("model = 'file' needs model_file (an identified-model TOML file)")
+        for name, value in (("payload_mismatch [kg]", self.payload_mismatch), ("force_noise [N]", self.force_noise),
+                            ("force_noise_relative", self.force_noise_relative),
+                            ("perturbation", self.perturbation)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ConfigError(f"{name} must be finite and >= 0, got {value!r}")
+        if not (math.isfinite(self.static_friction_ratio) and self.static_friction_ratio >= 1.0):
+            raise ConfigError(f"static_friction_ratio must be >= 1 (breakaway >= Coulomb), "
+                              f"got {self.static_friction_ratio!r}")
+
+
+@dataclass(frozen=True)
+class Setup:
+    """Everything the runs of one experiment share.
+
+    Attributes:
+        robot: the robot as the controller knows it (kinematics, workspace, drive).
+        plant_params: what the virtual robot simulates (the robot plus any payload).
+        model: the dynamic model the laws use.
+        conditions: the conditions asked for.
+        model_description: where the model came from, in words.
+        model_source: the source actually used (``"perturbed"`` when identification was
+            asked for but is not available).
+    """
+
+    robot: Robot
+    plant_params: RobotParams
+    model: DynamicModel
+    conditions: Conditions
+    model_description: str
+    model_source: str
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def period(self) -> float:
+        """Control period [s]."""
+        return self.conditions.period
+
+    def hardware(self, start: npt.ArrayLike, *, run: int = 0) -> SimHardware:
+        """A fresh simulated backend whose robot powers up at rest at ``start`` [m].
+
+        Args:
+            start: slider heights at power-up (the homing pose) [m].
+            run: index of the run, mixed into the seed so runs see different noise.
+        """
+        c = self.conditions
+        fc = self.plant_params.drive.coulomb_friction
+        return SimHardware(self.plant_params, seed=c.seed * 1000 + run, start=np.asarray(start, dtype=float),
+                           friction=True, static_friction=fc * c.static_friction_ratio,
+                           quantize_dac=True, force_noise=c.force_noise,
+                           force_noise_relative=c.force_noise_relative)
+
+    def describe(self) -> dict[str, Any]:
+        """The conditions as plain values (for the JSON metadata and the Markdown header)."""
+        c, d = self.conditions, self.plant_params.drive
+        return {
+            "period_s": c.period,
+            "model": self.model_description,
+            "model_source": self.model_source,
+            "plant": "virtual robot (server.model.simulator.VirtualRobot, RK4, exact FK) through "
+                     "the simulated I/O backend (server.io.sim.SimHardware)",
+            "friction": {"viscous_n_s_per_m": d.viscous_friction, "coulomb_n": d.coulomb_friction,
+                         "static_n": d.coulomb_friction * c.static_friction_ratio, "stick_slip": True},
+            "dac": {"bits": d.dac_bits, "range_v": list(d.dac_range),
+                    "lsb_v": (d.dac_range[1] - d.dac_range[0]) / (1 << d.dac_bits)},
+            "encoder": {"counts_per_rev": d.encoder_counts_per_rev, "resolution_m": 1.0 / d.counts_per_metre,
+                        "counter_bits": d.encoder_counter_bits},
+            "force_noise": {"std_n": c.force_noise, "relative_std": c.force_noise_relative},
+            "payload_mismatch_kg": c.payload_mismatch,
+            "seed": c.seed,
+            **self.info,
+        }
+
+
+def _perturbed(params: RobotParams, relative: float, seed: int) -> DynamicModel:
+    """Nominal model with seeded relative errors on every parameter (a crude identified model)."""
+    phi = standard_parameters(params)
+    rng = np.random.default_rng(10_000 + seed)
+    return DynamicModel(params.geometry, phi * (1.0 + relative * rng.standard_normal(phi.shape)),
+                        gravity=params.gravity)
+
+
+def _identified(robot: Robot, seed: int) -> tuple[DynamicModel, dict[str, Any]] | None:
+    """Identify the model on the virtual robot, if identification is available."""
+    try:
+        from server.model.identification import identify  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    result = identify(robot, seed=seed)
+    model = result.model(robot) if callable(result.model) else result.model
+    info: dict[str, Any] = {}
+    for key in ("validation_error_percent", "planned_condition"):
+        value = getattr(result, key, None)
+        if isinstance(value, (int, float)):
+            info[f"identification_{key}"] = float(value)
+    return model, info
+
+
+def prepare(robot: Robot, conditions: Conditions) -> Setup:
+    """Build the model and the plant's parameters for an experiment.
+
+    Raises:
+        ConfigError: a model file that cannot be read or is for another robot.
+    """
+    c = conditions
+    params = robot.params
+    plant = params
+    if c.payload_mismatch > 0.0:
+        plant = params.replace(inertia={"payload_mass": params.inertia.payload_mass + c.payload_mismatch})
+    info: dict[str, Any] = {}
+    source: str = c.model
+    if c.model == "file":
+        from server.model.model_file import load_model
+
+        path = Path(str(c.model_file))
+        model = load_model(path, params).dynamic_model(params)
+        text = f"identified, read from {path}"
+    elif c.model == "nominal":
+        model = DynamicModel.from_params(params)
+        text = "nominal (the robot file's parameters: exact for the plant unless a payload is added)"
+    else:
+        found = _identified(robot, c.seed) if c.model == "identified" else None
+        if found is not None:
+            model, info = found
+            text = f"identified on the virtual robot (server.model.identification, seed {c.seed})"
+        else:
+            source = "perturbed"
+            model = _perturbed(params, c.perturbation, c.seed)
+            why = " (identification not available)" if c.model == "identified" else ""
+            text = (f"nominal with seeded {c.perturbation:.0%} relative errors on every inertial and "
+                    f"friction parameter{why}")
+    if c.payload_mismatch > 0.0:
+        text += f"; the plant carries {c.payload_mismatch:g} kg of payload the model does not know"
+    return Setup(robot, plant, model, c, text, source, info)
