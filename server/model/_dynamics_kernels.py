@@ -57,9 +57,8 @@ K_SQ = 26      # sin q_i
 K_Q = 27       # q_i
 K_S = 28       # s_i
 K_SCR = 29     # scratch rows 29-37
-K_LU = 38      # LU factors of A (rows 38-43, 6 cols)
-K_PIV = 44     # pivot order (row 44, as floats)
-NK = 45
+K_LU = 38      # block factors of A: A21⁻¹ | S⁻¹ (rows 38-40), P | Q (rows 41-43)
+NK = 44
 
 # -- rows of vel (NV, 3) ----------------------------------------------------------------
 V_SD = 0       # s_dot
@@ -83,13 +82,58 @@ def _cross(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
+_TRIG_REFRESH = 64  # incremental trig updates before an exact recomputation
+
+
+@njit(**_JIT)
+def init_kin(kin: np.ndarray) -> None:
+    """Mark a fresh kin block: its stored cos/sin correspond to no angle yet."""
+    for c in range(6):
+        kin[K_Q, c] = math.nan
+    kin[K_Q, 3] = 0.0
+
+
+@njit(**_JIT)
+def _sync_trig(q: np.ndarray, kin: np.ndarray) -> None:
+    """Bring the stored cos q_i, sin q_i to q.
+
+    Trigonometry is the costliest part of an FK solve; Newton updates and predictor steps
+    change q by δ < 1e-3 rad, for which the angle-addition formulas with 5th-order series of
+    cos δ, sin δ are exact to rounding. After a bounded number of such updates the values
+    are recomputed exactly, so rounding cannot accumulate.
+    """
+    n = kin[K_Q, 3]
+    exact = n >= _TRIG_REFRESH
+    changed = False
+    for i in range(3):
+        d = q[i] - kin[K_Q, i]
+        if d == 0.0:
+            continue
+        changed = True
+        if exact or not abs(d) < 1e-3:
+            kin[K_CQ, i] = math.cos(q[i])
+            kin[K_SQ, i] = math.sin(q[i])
+        else:
+            d2 = d * d
+            cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 / 720.0))
+            sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 / 120.0))
+            c, s_ = kin[K_CQ, i], kin[K_SQ, i]
+            kin[K_CQ, i] = c * cd - s_ * sd
+            kin[K_SQ, i] = s_ * cd + c * sd
+        kin[K_Q, i] = q[i]
+    if changed:
+        kin[K_Q, 3] = 0.0 if exact else n + 1.0
+
+
 @njit(**_JIT)
 def _joints(s: np.ndarray, q: np.ndarray, g: float, l: float, kin: np.ndarray) -> None:
+    """Joints P_i = (g − l·cos q_i)·e_i + (s_i − l·sin q_i)·z; stores cos q_i, sin q_i."""
+    _sync_trig(q, kin)
     for i in range(3):
-        rho = g - l * math.cos(q[i])
+        rho = g - l * kin[K_CQ, i]
         kin[K_P + i, 0] = rho * COS[i]
         kin[K_P + i, 1] = rho * SIN[i]
-        kin[K_P + i, 2] = s[i] - l * math.sin(q[i])
+        kin[K_P + i, 2] = s[i] - l * kin[K_SQ, i]
 
 
 @njit(**_JIT)
@@ -97,12 +141,15 @@ def fk(s: np.ndarray, q: np.ndarray, g: float, h: float, l: float, tol: float,
        max_iter: int, kin: np.ndarray) -> tuple[int, int]:
     """Newton–Raphson on the rod angles (paper eqs. 1–4), q updated in place.
 
-    The same iteration as ``_kernels.fk_newton`` without heap allocation. Returns
-    (status, iterations); status as FK_* (0 converged).
+    The iteration of ``_kernels.fk_newton`` without heap allocation, square roots or (mostly)
+    trigonometry: f_k = (|P_i − P_j|² − l_m²)/(2·l_m), which equals |P_i − P_j| − l_m to first
+    order (same tolerance [m]). Returns (status, iterations); status as FK_* (0 converged).
+    kin must have been through :func:`init_kin`.
     """
     lm = math.sqrt(3.0) * h
+    lm2 = lm * lm
+    inv = 0.5 / lm
     f = kin[K_SCR]
-    dist = kin[K_SCR + 1]
     step = kin[K_SCR + 2]
     for it in range(max_iter + 1):
         _joints(s, q, g, l, kin)
@@ -113,20 +160,17 @@ def fk(s: np.ndarray, q: np.ndarray, g: float, h: float, l: float, tol: float,
             dx = kin[K_P + i, 0] - kin[K_P + j, 0]
             dy = kin[K_P + i, 1] - kin[K_P + j, 1]
             dz = kin[K_P + i, 2] - kin[K_P + j, 2]
-            d = math.sqrt(dx * dx + dy * dy + dz * dz)
-            dist[k] = d
-            f[k] = d - lm
+            f[k] = (dx * dx + dy * dy + dz * dz - lm2) * inv
             total += f[k] * f[k]
-        res = math.sqrt(total)
-        if not math.isfinite(res):
+        if not math.isfinite(total):
             return FK_NONFINITE, it
-        if res < tol:
+        if total < tol * tol:
             return FK_OK, it
         if it == max_iter:
             return FK_MAXITER, it
         # Newton Jacobian (rows 32-34), joint derivatives dP_i/dq_i (rows 35-37).
         for i in range(3):
-            sq, cq = math.sin(q[i]), math.cos(q[i])
+            sq, cq = kin[K_SQ, i], kin[K_CQ, i]
             kin[K_SCR + 6 + i, 0] = l * sq * COS[i]
             kin[K_SCR + 6 + i, 1] = l * sq * SIN[i]
             kin[K_SCR + 6 + i, 2] = -l * cq
@@ -141,8 +185,8 @@ def fk(s: np.ndarray, q: np.ndarray, g: float, h: float, l: float, tol: float,
                 diff = kin[K_P + i, c] - kin[K_P + j, c]
                 di += diff * kin[K_SCR + 6 + i, c]
                 dj -= diff * kin[K_SCR + 6 + j, c]
-            kin[K_SCR + 3 + k, i] = di / dist[k]
-            kin[K_SCR + 3 + k, j] = dj / dist[k]
+            kin[K_SCR + 3 + k, i] = di / lm
+            kin[K_SCR + 3 + k, j] = dj / lm
         det = _solve3_rows(kin, K_SCR + 3, f, step)
         # Same singularity threshold as the kinematics module (entries are O(l) [m/rad]).
         if abs(det) < 1e-10 * l * l * l or not math.isfinite(det):
@@ -179,23 +223,47 @@ def _solve3_rows(m: np.ndarray, r0: int, b: np.ndarray, out: np.ndarray) -> floa
 
 
 @njit(**_JIT)
-def _lu_solve(kin: np.ndarray, x: np.ndarray) -> None:
-    """x <- A⁻¹·x (6 values) with the LU factors and pivots stored in kin."""
+def _inv3(m: np.ndarray, r0: int, c0: int, out: np.ndarray, o0: int, oc: int) -> float:
+    """out[o0:o0+3, oc:oc+3] = m[r0:r0+3, c0:c0+3]⁻¹ (adjugate); returns the determinant."""
+    a00, a01, a02 = m[r0, c0], m[r0, c0 + 1], m[r0, c0 + 2]
+    a10, a11, a12 = m[r0 + 1, c0], m[r0 + 1, c0 + 1], m[r0 + 1, c0 + 2]
+    a20, a21, a22 = m[r0 + 2, c0], m[r0 + 2, c0 + 1], m[r0 + 2, c0 + 2]
+    c00 = a11 * a22 - a12 * a21
+    c01 = a12 * a20 - a10 * a22
+    c02 = a10 * a21 - a11 * a20
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if det == 0.0 or not math.isfinite(det):
+        return 0.0
+    inv = 1.0 / det
+    out[o0, oc], out[o0 + 1, oc], out[o0 + 2, oc] = c00 * inv, c01 * inv, c02 * inv
+    out[o0, oc + 1] = (a02 * a21 - a01 * a22) * inv
+    out[o0 + 1, oc + 1] = (a00 * a22 - a02 * a20) * inv
+    out[o0 + 2, oc + 1] = (a01 * a20 - a00 * a21) * inv
+    out[o0, oc + 2] = (a01 * a12 - a02 * a11) * inv
+    out[o0 + 1, oc + 2] = (a02 * a10 - a00 * a12) * inv
+    out[o0 + 2, oc + 2] = (a00 * a11 - a01 * a10) * inv
+    return det
+
+
+@njit(**_JIT)
+def _twist_solve(kin: np.ndarray, x: np.ndarray) -> None:
+    """x <- A⁻¹·x (x = (b1, b2), 6 values; the result is (v, ω)) by the block factors.
+
+    ω = S⁻¹·(b1 − P·b2), v = A21⁻¹·b2 − Q·ω with P = A11·A21⁻¹, Q = A21⁻¹·A22,
+    S = A12 − A11·Q (kin_fill stores A21⁻¹, S⁻¹, P, Q in the K_LU rows).
+    """
     lu = K_LU
-    for i in range(6):
-        p = int(kin[K_PIV, i])
-        if p != i:
-            x[i], x[p] = x[p], x[i]
-    for i in range(6):
-        acc = x[i]
-        for j in range(i):
-            acc -= kin[lu + i, j] * x[j]
-        x[i] = acc
-    for i in range(5, -1, -1):
-        acc = x[i]
-        for j in range(i + 1, 6):
-            acc -= kin[lu + i, j] * x[j]
-        x[i] = acc / kin[lu + i, i]
+    b20, b21, b22 = x[3], x[4], x[5]
+    y0 = x[0] - (kin[lu + 3, 0] * b20 + kin[lu + 3, 1] * b21 + kin[lu + 3, 2] * b22)
+    y1 = x[1] - (kin[lu + 4, 0] * b20 + kin[lu + 4, 1] * b21 + kin[lu + 4, 2] * b22)
+    y2 = x[2] - (kin[lu + 5, 0] * b20 + kin[lu + 5, 1] * b21 + kin[lu + 5, 2] * b22)
+    w0 = kin[lu, 3] * y0 + kin[lu, 4] * y1 + kin[lu, 5] * y2
+    w1 = kin[lu + 1, 3] * y0 + kin[lu + 1, 4] * y1 + kin[lu + 1, 5] * y2
+    w2 = kin[lu + 2, 3] * y0 + kin[lu + 2, 4] * y1 + kin[lu + 2, 5] * y2
+    for r in range(3):
+        x[r] = (kin[lu + r, 0] * b20 + kin[lu + r, 1] * b21 + kin[lu + r, 2] * b22
+                - (kin[lu + 3 + r, 3] * w0 + kin[lu + 3 + r, 4] * w1 + kin[lu + 3 + r, 5] * w2))
+    x[3], x[4], x[5] = w0, w1, w2
 
 
 @njit(**_JIT)
@@ -206,12 +274,16 @@ def kin_fill(s: np.ndarray, q: np.ndarray, g: float, h: float, l: float, kin: np
     actuation singularity).
     """
     _joints(s, q, g, l, kin)
+    return kin_fill_joints(s, q, g, h, l, kin)
+
+
+@njit(**_JIT)
+def kin_fill_joints(s: np.ndarray, q: np.ndarray, g: float, h: float, l: float, kin: np.ndarray) -> int:
+    """`kin_fill` when kin already holds P_i, cos q_i, sin q_i of q (right after `fk`)."""
     for c in range(3):
         kin[K_ORG, c] = (kin[K_P, c] + kin[K_P + 1, c] + kin[K_P + 2, c]) / 3.0
         kin[K_S, c] = s[c]
         kin[K_Q, c] = q[c]
-        kin[K_CQ, c] = math.cos(q[c])
-        kin[K_SQ, c] = math.sin(q[c])
     # Platform frame from its joints (pose_from_joints): x to joint 1, z normal to the plane.
     ux = kin[K_P, 0] - kin[K_ORG, 0]
     uy = kin[K_P, 1] - kin[K_ORG, 1]
@@ -227,7 +299,9 @@ def kin_fill(s: np.ndarray, q: np.ndarray, g: float, h: float, l: float, kin: np
     kin[K_R, 0], kin[K_R + 1, 0], kin[K_R + 2, 0] = ux, uy, uz
     kin[K_R, 1], kin[K_R + 1, 1], kin[K_R + 2, 1] = vx, vy, vz
     kin[K_R, 2], kin[K_R + 1, 2], kin[K_R + 2, 2] = wx, wy, wz
-    lu = K_LU
+    # Blocks of A in the scratch rows: A11 = (t_i) and A12 = (a_i × t_i) in rows 29-31,
+    # A21 = (r_i) and A22 = (a_i × r_i) in rows 32-34 (columns 0-2 and 3-5).
+    sc = K_SCR
     for i in range(3):
         cq, sq = kin[K_CQ, i], kin[K_SQ, i]
         for c in range(3):
@@ -240,43 +314,45 @@ def kin_fill(s: np.ndarray, q: np.ndarray, g: float, h: float, l: float, kin: np
         kin[K_DP + i, 2] = -cq
         ax, ay, az = kin[K_A + i, 0], kin[K_A + i, 1], kin[K_A + i, 2]
         tx, ty = -SIN[i], COS[i]
-        kin[lu + i, 0], kin[lu + i, 1], kin[lu + i, 2] = tx, ty, 0.0
+        kin[sc + i, 0], kin[sc + i, 1], kin[sc + i, 2] = tx, ty, 0.0
         c0, c1, c2 = _cross(ax, ay, az, tx, ty, 0.0)
-        kin[lu + i, 3], kin[lu + i, 4], kin[lu + i, 5] = c0, c1, c2
+        kin[sc + i, 3], kin[sc + i, 4], kin[sc + i, 5] = c0, c1, c2
         rx, ry, rz = l * kin[K_D + i, 0], l * kin[K_D + i, 1], l * kin[K_D + i, 2]
-        kin[lu + 3 + i, 0], kin[lu + 3 + i, 1], kin[lu + 3 + i, 2] = rx, ry, rz
+        kin[sc + 3 + i, 0], kin[sc + 3 + i, 1], kin[sc + 3 + i, 2] = rx, ry, rz
         c0, c1, c2 = _cross(ax, ay, az, rx, ry, rz)
-        kin[lu + 3 + i, 3], kin[lu + 3 + i, 4], kin[lu + 3 + i, 5] = c0, c1, c2
-    # LU with partial pivoting (Doolittle, in place); the pivot row swaps are recorded.
-    scale = 0.0
-    for i in range(6):
-        for j in range(6):
-            scale = max(scale, abs(kin[lu + i, j]))
-    for k in range(6):
-        p = k
-        big = abs(kin[lu + k, k])
-        for i in range(k + 1, 6):
-            if abs(kin[lu + i, k]) > big:
-                big = abs(kin[lu + i, k])
-                p = i
-        kin[K_PIV, k] = p
-        if not big > 1e-12 * scale:
-            return KIN_SINGULAR
-        if p != k:
-            for j in range(6):
-                kin[lu + k, j], kin[lu + p, j] = kin[lu + p, j], kin[lu + k, j]
-        for i in range(k + 1, 6):
-            f = kin[lu + i, k] / kin[lu + k, k]
-            kin[lu + i, k] = f
-            for j in range(k + 1, 6):
-                kin[lu + i, j] -= f * kin[lu + k, j]
+        kin[sc + 3 + i, 3], kin[sc + 3 + i, 4], kin[sc + 3 + i, 5] = c0, c1, c2
+    # Block elimination on A21 (the rod vectors: invertible while the rods are neither all
+    # horizontal nor all vertical, which the rod-angle range excludes) — branch-free and
+    # cheaper than a pivoted 6×6 LU in the hot path.
+    lu = K_LU
+    det21 = _inv3(kin, sc + 3, 0, kin, lu, 0)
+    if abs(det21) < 1e-12 * l * l * l:
+        return KIN_SINGULAR
+    for r in range(3):
+        for c in range(3):
+            p_rc = 0.0
+            q_rc = 0.0
+            for m in range(3):
+                p_rc += kin[sc + r, m] * kin[lu + m, c]          # P = A11·A21⁻¹
+                q_rc += kin[lu + r, m] * kin[sc + 3 + m, 3 + c]  # Q = A21⁻¹·A22
+            kin[lu + 3 + r, c] = p_rc
+            kin[lu + 3 + r, 3 + c] = q_rc
+    for r in range(3):
+        for c in range(3):
+            acc = kin[sc + r, 3 + c]
+            for m in range(3):
+                acc -= kin[sc + r, m] * kin[lu + 3 + m, 3 + c]
+            kin[sc + 6 + r, c] = acc                                 # S = A12 − A11·Q
+    dets = _inv3(kin, sc + 6, 0, kin, lu, 3)
+    if abs(dets) < 1e-12 * h * h * h:
+        return KIN_SINGULAR
     # Twist Jacobian columns: A·x = B·e_k, B[3+k, k] = r_kz.
     x = kin[K_SCR]  # 6 values
     for k in range(3):
         for i in range(6):
             x[i] = 0.0
         x[3 + k] = l * kin[K_D + k, 2]
-        _lu_solve(kin, x)
+        _twist_solve(kin, x)
         for c in range(3):
             kin[K_JV + c, k] = x[c]
             kin[K_JW + c, k] = x[3 + c]
@@ -315,7 +391,7 @@ def vel_fill(kin: np.ndarray, sd: np.ndarray, l: float, vel: np.ndarray) -> None
         rdx, rdy, rdz = vel[V_PD + i, 0], vel[V_PD + i, 1], vel[V_PD + i, 2] - sd[i]
         beta[3 + i] = -(rdx * rdx + rdy * rdy + rdz * rdz) - l * (
             kin[K_D + i, 0] * cx + kin[K_D + i, 1] * cy + kin[K_D + i, 2] * cz)
-    _lu_solve(kin, beta)
+    _twist_solve(kin, beta)
     for c in range(3):
         vel[V_AB, c] = beta[c]
         vel[V_WB, c] = beta[3 + c]
@@ -502,20 +578,53 @@ def _inertia_column(kin: np.ndarray, out: np.ndarray, row0: int, col: int, ed0: 
 @njit(**_JIT)
 def mass_matrix(kin: np.ndarray, phi: np.ndarray, acc: np.ndarray, vel0: np.ndarray,
                 out: np.ndarray) -> None:
-    """M(s) (eqs. 14–17): column k is the force of s̈ = e_k at rest without gravity.
+    """M(s) (eqs. 14–17) from the kinetic energy T = ½ṡᵀMṡ of every body.
 
-    ``vel0`` must be a zeroed velocity block; out is (3, 3), acc (4, 3) scratch (rows 0-2).
+    Platform, with the local twist Jacobians J'_v = RᵀJ_v, J'_ω = RᵀJ_ω and H = [m·c]×:
+    M_p = m·J'_vᵀJ'_v + J'_ωᵀ·H·J'_v − J'_vᵀ·H·J'_ω + J'_ωᵀ·I_o·J'_ω. Rod i:
+    (m_s + m_r + Ja)·e_i e_iᵀ + k(q_i)·(e_i j_iᵀ + j_i e_iᵀ) + I_zz·j_i j_iᵀ, j_i = J_q[i].
+    Equal to the columns of the Newton–Euler pass at s̈ = e_k (tested); ``acc`` and
+    ``vel0`` are unused (kept for a uniform signature). out is (3, ≥3).
     """
-    e = kin[K_SCR + 7]
-    col = kin[K_SCR + 8]
+    jv = kin[K_SCR + 2:K_SCR + 5]  # J'_v rows (scratch)
+    jw = kin[K_SCR + 5:K_SCR + 8]  # J'_ω rows
+    for r in range(3):
+        for k in range(3):
+            jv[r, k] = kin[K_R, r] * kin[K_JV, k] + kin[K_R + 1, r] * kin[K_JV + 1, k] + kin[K_R + 2, r] * kin[K_JV + 2, k]
+            jw[r, k] = kin[K_R, r] * kin[K_JW, k] + kin[K_R + 1, r] * kin[K_JW + 1, k] + kin[K_R + 2, r] * kin[K_JW + 2, k]
+    m = phi[P_M]
+    hx, hy, hz = phi[P_MX], phi[P_MY], phi[P_MZ]
+    ixx, ixy, ixz, iyy, iyz, izz = (phi[P_IXX], phi[P_IXY], phi[P_IXZ], phi[P_IYY],
+                                    phi[P_IYZ], phi[P_IZZ])
     for k in range(3):
-        e[0] = 0.0
-        e[1] = 0.0
-        e[2] = 0.0
-        e[k] = 1.0
-        inverse_dynamics(kin, vel0, phi, e, 0.0, False, acc, col)
-        for r in range(3):
-            out[r, k] = col[r]
+        # H·J'_v[:, k] = h × v_k and I·J'_ω[:, k]
+        hv = _cross(hx, hy, hz, jv[0, k], jv[1, k], jv[2, k])
+        hw = _cross(hx, hy, hz, jw[0, k], jw[1, k], jw[2, k])
+        iw0 = ixx * jw[0, k] + ixy * jw[1, k] + ixz * jw[2, k]
+        iw1 = ixy * jw[0, k] + iyy * jw[1, k] + iyz * jw[2, k]
+        iw2 = ixz * jw[0, k] + iyz * jw[1, k] + izz * jw[2, k]
+        for j in range(k + 1):
+            v = m * (jv[0, j] * jv[0, k] + jv[1, j] * jv[1, k] + jv[2, j] * jv[2, k])
+            v += jw[0, j] * hv[0] + jw[1, j] * hv[1] + jw[2, j] * hv[2]
+            v -= jv[0, j] * hw[0] + jv[1, j] * hw[1] + jv[2, j] * hw[2]
+            v += jw[0, j] * iw0 + jw[1, j] * iw1 + jw[2, j] * iw2
+            out[j, k] = v
+    for i in range(3):
+        b = LEG0 + 5 * i
+        kq = -phi[b + 2] * kin[K_CQ, i] + phi[b + 3] * kin[K_SQ, i]
+        jzz = phi[b + 4]
+        for k in range(3):
+            jk = kin[K_JQ + i, k]
+            for j in range(k + 1):
+                out[j, k] += jzz * kin[K_JQ + i, j] * jk
+            if i <= k:
+                out[i, k] += kq * jk
+            if k <= i:
+                out[k, i] += kq * jk
+        out[i, i] += phi[b] + phi[b + 1] + phi[DRV0 + 3 * i]
+    for k in range(3):
+        for j in range(k):
+            out[k, j] = out[j, k]
 
 
 @njit(**_JIT)

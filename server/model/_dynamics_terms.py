@@ -49,7 +49,7 @@ def solve_state(s: np.ndarray, q: np.ndarray, geo: np.ndarray, kin: np.ndarray) 
         status, _ = D.fk(s, q, g, h, l, geo[4], int(geo[5]), kin)
         if status != D.FK_OK:
             return status
-    return D.kin_fill(s, q, g, h, l, kin)
+    return D.kin_fill_joints(s, q, g, h, l, kin)
 
 
 @njit(**_JIT)
@@ -262,6 +262,7 @@ def regressor_batch(s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, geo: np.ndar
     geo = (g, h, l, gravity, tol, max_iter[, q1, q2, q3 first guess]).
     """
     kin = np.zeros((D.NK, 6))
+    D.init_kin(kin)
     vel = np.zeros((D.NV, 3))
     acc = np.zeros((4, 3))
     q = np.full(3, COLD_Q)

@@ -438,6 +438,7 @@ class DynamicModel:
         self._geo = _geo(geometry, self._g)
         self._route = _ROUTES[route]
         self._kin = np.zeros((D.NK, 6))
+        D.init_kin(self._kin)
         self._vel = np.zeros((D.NV, 3))
         self._acc = np.zeros((4, 3))
         self._kbuf = np.zeros((3, D.NPAR + 30))

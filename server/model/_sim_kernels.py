@@ -1,0 +1,316 @@
+"""Compiled virtual-robot step (numba): drive chain, stick–slip friction, end stops, RK4.
+
+One call advances one control period: the commanded volts go through the DAC (clip,
+quantise), the amplifier (gain, peak-current clip) and the motor and screw to a slider
+force held for the period; the forward dynamics in the minimal coordinates s are then
+integrated by RK4 substeps. Each derivative evaluation solves the exact FK (warm Newton),
+so the loop closure holds to the FK tolerance by construction and cannot drift.
+
+Friction: viscous + Coulomb, with a stick–slip state machine instead of a sign function
+(which would chatter). At each substep start a stuck slider is held (ṡ_i = s̈_i = 0, its
+friction force the constraint force) until the force needed to hold it exceeds the static
+friction; a slipping slider whose velocity reverses within a substep sticks.
+
+End stops at the stroke limits: unilateral spring–dampers on the slider coordinate.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from server.model import _dynamics_kernels as D
+from server.model import _dynamics_terms as T
+
+__all__: list[str] = []  # implementation module; the public API is server.model.simulator
+
+_JIT = dict(cache=True, nogil=True, fastmath=False)
+
+# -- sim parameter vector sp (the first six entries are the `geo` of solve_state) --------
+SP_DAC_LO, SP_DAC_HI, SP_DAC_CODES, SP_AMP_GAIN, SP_I_PEAK, SP_F_PER_A = 6, 7, 8, 9, 10, 11
+SP_FS, SP_FRICTION, SP_STROKE_LO, SP_STROKE_HI, SP_K_STOP, SP_C_STOP, SP_STOPS = range(12, 19)
+SP_NSUB, SP_NOISE_REL, SP_NOISE_ABS, SP_DIST, SP_QUANTIZE, SP_CPM, SP_ENC_NOISE = 19, 20, 21, 22, 25, 26, 27
+NSP = 28
+
+# -- state vector x ------------------------------------------------------------------------
+X_S, X_SD, X_Q, X_F, X_T, X_STUCK, X_DIR, X_VOUT = 0, 3, 6, 9, 12, 13, 16, 19
+NX = 22
+
+STEP_OK = 0
+
+
+@njit(**_JIT)
+def drive_force(v: float, sp: np.ndarray) -> tuple[float, float]:
+    """(DAC output [V], slider force [N]) for a commanded voltage: clip, quantise, amplify."""
+    lo, hi = sp[SP_DAC_LO], sp[SP_DAC_HI]
+    if not math.isfinite(v):
+        v = 0.0  # a broken command never reaches the amplifier (the card holds 0 V)
+    if sp[SP_QUANTIZE] != 0.0:
+        codes = sp[SP_DAC_CODES]
+        lsb = (hi - lo) / codes
+        k = round((v - lo) / lsb)  # half to even, as numpy's round in drive.quantize_dac
+        k = min(max(k, 0.0), codes - 1.0)
+        out = lo + k * lsb
+    else:
+        out = min(max(v, lo), hi)
+    cur = min(max(out * sp[SP_AMP_GAIN], -sp[SP_I_PEAK]), sp[SP_I_PEAK])
+    return out, cur * sp[SP_F_PER_A]
+
+
+@njit(**_JIT)
+def _stop_force(s: float, sd: float, sp: np.ndarray) -> float:
+    if sp[SP_STOPS] == 0.0:
+        return 0.0
+    if s < sp[SP_STROKE_LO]:
+        return max(0.0, sp[SP_K_STOP] * (sp[SP_STROKE_LO] - s) - sp[SP_C_STOP] * sd)
+    if s > sp[SP_STROKE_HI]:
+        return min(0.0, -sp[SP_K_STOP] * (s - sp[SP_STROKE_HI]) - sp[SP_C_STOP] * sd)
+    return 0.0
+
+
+@njit(**_JIT)
+def stop_energy(s: np.ndarray, sp: np.ndarray) -> float:
+    """Elastic energy stored in the end stops [J]."""
+    e = 0.0
+    if sp[SP_STOPS] == 0.0:
+        return e
+    for i in range(3):
+        d = max(0.0, sp[SP_STROKE_LO] - s[i]) + max(0.0, s[i] - sp[SP_STROKE_HI])
+        e += 0.5 * sp[SP_K_STOP] * d * d
+    return e
+
+
+@njit(**_JIT)
+def accel(s: np.ndarray, sd: np.ndarray, q: np.ndarray, f: np.ndarray, x: np.ndarray,
+          sp: np.ndarray, phi: np.ndarray, kin: np.ndarray, vel: np.ndarray, acc: np.ndarray,
+          mm: np.ndarray, out: np.ndarray, hold: np.ndarray) -> int:
+    """s̈ with the stuck sliders held; hold receives their friction (constraint) forces [N].
+
+    M·s̈ = F − c − G + stops − friction, friction = fv·ṡ + fc·dir for slipping sliders; for a
+    stuck slider the row is replaced by s̈_i = 0 and its friction solved for afterwards.
+    """
+    # First-order predictor of the rod angles from the previous evaluation, q += J_q·Δs,
+    # so that one Newton update reaches the tolerance (J_q is 0 before the first one).
+    for i in range(3):
+        q[i] += (kin[D.K_JQ + i, 0] * (s[0] - kin[D.K_S, 0]) + kin[D.K_JQ + i, 1] * (s[1] - kin[D.K_S, 1])
+                 + kin[D.K_JQ + i, 2] * (s[2] - kin[D.K_S, 2]))
+    st = T.solve_state(s, q, sp, kin)
+    if st != 0:
+        return st
+    D.vel_fill(kin, sd, sp[2], vel)
+    zero = acc[3]
+    zero[0] = 0.0
+    zero[1] = 0.0
+    zero[2] = 0.0
+    bias = mm[:, 3]
+    D.inverse_dynamics(kin, vel, phi, zero, sp[3], False, acc, bias)  # c + G
+    rhs = kin[D.K_SCR + 1]
+    for i in range(3):
+        r = f[i] - bias[i] + _stop_force(s[i], sd[i], sp)
+        if sp[SP_FRICTION] != 0.0 and x[X_STUCK + i] == 0.0:
+            r -= phi[D.DRV0 + 3 * i + 1] * sd[i] + phi[D.DRV0 + 3 * i + 2] * x[X_DIR + i]
+        rhs[i] = r
+    D.mass_matrix(kin, phi, acc, vel, mm)
+    sys = kin[D.K_SCR + 2:D.K_SCR + 5]
+    b = kin[D.K_SCR + 5]
+    for i in range(3):
+        stuck = x[X_STUCK + i] != 0.0
+        for j in range(3):
+            sys[i, j] = (1.0 if i == j else 0.0) if stuck else mm[i, j]
+        b[i] = 0.0 if stuck else rhs[i]
+    det = D._solve3_rows(sys, 0, b, out)
+    if det == 0.0 or not math.isfinite(det):
+        return D.KIN_SINGULAR
+    for i in range(3):
+        if x[X_STUCK + i] != 0.0:
+            out[i] = 0.0
+            hold[i] = mm[i, 0] * out[0] + mm[i, 1] * out[1] + mm[i, 2] * out[2] - rhs[i]
+        else:
+            hold[i] = 0.0
+    return 0
+
+
+@njit(**_JIT)
+def _release(x: np.ndarray, sp: np.ndarray, hold: np.ndarray) -> bool:
+    """Release the stuck slider whose holding force most exceeds static friction, if any."""
+    worst = -1
+    excess = 0.0
+    for i in range(3):
+        if x[X_STUCK + i] != 0.0:
+            e = abs(hold[i]) - sp[SP_FS]
+            if e > excess:
+                excess = e
+                worst = i
+    if worst < 0:
+        return False
+    x[X_STUCK + worst] = 0.0
+    x[X_DIR + worst] = -1.0 if hold[worst] > 0.0 else 1.0
+    return True
+
+
+@njit(**_JIT)
+def _rk4(x: np.ndarray, h: float, sp: np.ndarray, phi: np.ndarray, kin: np.ndarray,
+         vel: np.ndarray, acc: np.ndarray, mm: np.ndarray, rk: np.ndarray) -> int:
+    """One RK4 substep of (s, ṡ) with the stick/slip modes frozen over it; rk (10, 3) scratch.
+
+    The first stage, at the substep start, also decides the stick/slip modes (breakaway
+    when the holding force exceeds static friction); rk rows: 0-1 stage state, 2-3 weighted
+    sums, 4-5 stage derivatives, 8 s̈, 9 holding forces.
+    """
+    s0 = x[X_S:X_S + 3]
+    v0 = x[X_SD:X_SD + 3]
+    q = x[X_Q:X_Q + 3]
+    f = x[X_F:X_F + 3]
+    ss, vs, ks, kv = rk[0], rk[1], rk[2], rk[3]
+    a = rk[8]
+    for i in range(3):
+        ks[i] = 0.0
+        kv[i] = 0.0
+    friction = sp[SP_FRICTION] != 0.0
+    for stage in range(4):
+        c = 0.0 if stage == 0 else (0.5 * h if stage < 3 else h)
+        wgt = 1.0 if (stage == 0 or stage == 3) else 2.0
+        for i in range(3):
+            ss[i] = s0[i] + c * rk[5, i] if stage else s0[i]
+            vs[i] = v0[i] + c * rk[4, i] if stage else v0[i]
+        for _ in range(4 if stage == 0 else 1):
+            st = accel(ss, vs, q, f, x, sp, phi, kin, vel, acc, mm, a, rk[9])
+            if st != 0:
+                return st
+            if stage != 0 or not friction or not _release(x, sp, rk[9]):
+                break
+        if stage == 0 and friction:
+            for i in range(3):
+                if x[X_STUCK + i] == 0.0 and v0[i] != 0.0:
+                    x[X_DIR + i] = 1.0 if v0[i] > 0.0 else -1.0
+        for i in range(3):
+            rk[5, i] = vs[i]   # ds/dt of this stage
+            rk[4, i] = a[i]    # dṡ/dt of this stage
+            ks[i] += wgt * vs[i]
+            kv[i] += wgt * a[i]
+    for i in range(3):
+        if x[X_STUCK + i] != 0.0:
+            continue
+        s0[i] += h / 6.0 * ks[i]
+        v0[i] += h / 6.0 * kv[i]
+    return 0
+
+
+_CONTACT_SPLIT = 16  # finer RK4 steps around end-stop contacts (two levels)
+
+
+@njit(**_JIT)
+def _contact_mask(x: np.ndarray, sp: np.ndarray) -> int:
+    """Bit i set when slider i is beyond a stroke limit (compressing its end stop)."""
+    m = 0
+    if sp[SP_STOPS] == 0.0:
+        return m
+    for i in range(3):
+        if x[X_S + i] < sp[SP_STROKE_LO] or x[X_S + i] > sp[SP_STROKE_HI]:
+            m |= 1 << i
+    return m
+
+
+@njit(**_JIT)
+def _moving_contact(x: np.ndarray, sp: np.ndarray, m: int) -> bool:
+    for i in range(3):
+        if (m >> i) & 1 and abs(x[X_SD + i]) > 1e-4:
+            return True
+    return False
+
+
+@njit(**_JIT)
+def _substep(x: np.ndarray, h: float, sp: np.ndarray, phi: np.ndarray, kin: np.ndarray,
+             vel: np.ndarray, acc: np.ndarray, mm: np.ndarray, rk: np.ndarray) -> int:
+    """RK4 over h, then the slip-to-stick transitions of the sliders whose velocity reversed."""
+    st = _rk4(x, h, sp, phi, kin, vel, acc, mm, rk)
+    if st != 0:
+        return st
+    if sp[SP_FRICTION] != 0.0:
+        for i in range(3):
+            if x[X_STUCK + i] == 0.0 and x[X_SD + i] * x[X_DIR + i] <= 0.0:
+                # The velocity reversed within the substep: friction stops the slider.
+                x[X_SD + i] = 0.0
+                x[X_STUCK + i] = 1.0
+    x[X_T] += h
+    return 0
+
+
+@njit(**_JIT)
+def _refined(x: np.ndarray, h: float, sp: np.ndarray, phi: np.ndarray, kin: np.ndarray,
+             vel: np.ndarray, acc: np.ndarray, mm: np.ndarray, rk: np.ndarray,
+             saved: np.ndarray) -> int:
+    """Substep h in _CONTACT_SPLIT pieces; a piece that makes or breaks a contact is split again."""
+    hf = h / _CONTACT_SPLIT
+    for _ in range(_CONTACT_SPLIT):
+        m0 = _contact_mask(x, sp)
+        for i in range(NX):
+            saved[1, i] = x[i]
+        st = _substep(x, hf, sp, phi, kin, vel, acc, mm, rk)
+        if st != 0:
+            return st
+        if _contact_mask(x, sp) != m0:
+            for i in range(NX):
+                x[i] = saved[1, i]
+            for _k in range(_CONTACT_SPLIT):
+                st = _substep(x, hf / _CONTACT_SPLIT, sp, phi, kin, vel, acc, mm, rk)
+                if st != 0:
+                    return st
+    return 0
+
+
+@njit(**_JIT)
+def step(x: np.ndarray, sp: np.ndarray, phi: np.ndarray, volts: np.ndarray, noise: np.ndarray,
+         dt: float, kin: np.ndarray, vel: np.ndarray, acc: np.ndarray, mm: np.ndarray,
+         rk: np.ndarray, saved: np.ndarray, counts: np.ndarray, offsets: np.ndarray,
+         mask: np.int64) -> int:
+    """Advance one control period dt [s] holding the forces of ``volts`` (sample and hold).
+
+    noise: 9 standard normals (relative force, absolute force, encoder) for this period.
+    counts receive the raw encoder counters at the end of the period. End stops are stiff
+    and their force has a kink at the stroke limit: a substep that makes or breaks a
+    contact, or runs while a slider moves against a stop, is redone in finer pieces (and
+    the piece containing the kink finer still), which keeps RK4's accuracy and the energy
+    balance there; a robot resting on a stop runs at the normal step. saved (2, NX) scratch.
+    """
+    for i in range(3):
+        vout, force = drive_force(volts[i], sp)
+        x[X_VOUT + i] = vout
+        force *= 1.0 + sp[SP_NOISE_REL] * noise[i]
+        x[X_F + i] = force + sp[SP_NOISE_ABS] * noise[3 + i] + sp[SP_DIST + i]
+    nsub = int(sp[SP_NSUB])
+    h = dt / nsub
+    for _ in range(nsub):
+        m0 = _contact_mask(x, sp)
+        if m0 != 0 and _moving_contact(x, sp, m0):
+            st = _refined(x, h, sp, phi, kin, vel, acc, mm, rk, saved)
+            if st != 0:
+                return st
+            continue
+        for i in range(NX):
+            saved[0, i] = x[i]
+        st = _substep(x, h, sp, phi, kin, vel, acc, mm, rk)
+        if st != 0:
+            return st
+        m1 = _contact_mask(x, sp)
+        if m1 != m0 and (m1 & ~m0) != 0 or (m0 != 0 and _moving_contact(x, sp, m1)):
+            for i in range(NX):
+                x[i] = saved[0, i]
+            st = _refined(x, h, sp, phi, kin, vel, acc, mm, rk, saved)
+            if st != 0:
+                return st
+    # No FK at the end state: the next period's first evaluation solves it (and a state
+    # that cannot be assembled is reported there, before anything is integrated).
+    encoders(x, sp, noise, counts, offsets, mask)
+    return STEP_OK
+
+
+@njit(**_JIT)
+def encoders(x: np.ndarray, sp: np.ndarray, noise: np.ndarray, counts: np.ndarray,
+             offsets: np.ndarray, mask: np.int64) -> None:
+    """Raw counter values: offset + floor(s·counts_per_metre (+ noise)), wrapped to the counter width."""
+    for i in range(3):
+        c = math.floor(x[X_S + i] * sp[SP_CPM] + sp[SP_ENC_NOISE] * noise[6 + i])
+        counts[i] = (offsets[i] + np.int64(c)) & mask

@@ -1,0 +1,288 @@
+"""The virtual robot: forward dynamics, drive chain and encoders, one compiled call a period.
+
+:class:`VirtualRobot` integrates M(s)·s̈ = F − C·ṡ − G − friction + end stops (paper eq. 11)
+in the minimal coordinates s by RK4 substeps within each control period (sample and hold
+of the commanded volts). The pose comes from the exact FK at every derivative evaluation,
+so the loop closure holds to the FK tolerance and never drifts (no constraint
+stabilisation needed). Everything — DAC, amplifier, friction, stops, sensors — comes from
+the robot file; the options below switch parts off or add noise. Seeded and deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from server.errors import DynamicsError
+from server.model import _dynamics_kernels as D
+from server.model import _dynamics_terms as T
+from server.model import _sim_kernels as SK
+from server.model import kinematics as kin
+from server.model.dynamics import Energy, platform_parameters, standard_parameters
+from server.model.params import RobotParams
+
+__all__ = ["SimState", "VirtualRobot"]
+
+Array = npt.NDArray[np.float64]
+
+_NOISE_BLOCK = 4096  # control periods of pre-drawn normals (one RNG call per block)
+
+
+@dataclass(frozen=True, slots=True)
+class SimState:
+    """True state of the virtual robot (what no sensor sees directly).
+
+    Attributes:
+        time: simulated time since reset [s].
+        sliders, sliders_dot: s [m], ṡ [m/s].
+        pose: exact FK solution at s (pose, parasitic motions, rod angles, joints).
+        forces: slider forces of the drives over the last period, noise and disturbance
+            included [N].
+        dac_volts: the DAC's output over the last period [V].
+        stuck: sliders held by static friction.
+    """
+
+    time: float
+    sliders: Array
+    sliders_dot: Array
+    pose: kin.FKSolution
+    forces: Array
+    dac_volts: Array
+    stuck: tuple[bool, bool, bool]
+
+
+def _ro(a: np.ndarray) -> Array:
+    a.setflags(write=False)
+    return a
+
+
+def _nonneg(value: float, name: str, unit: str) -> float:
+    v = float(value)
+    if not (math.isfinite(v) and v >= 0.0):
+        raise DynamicsError(f"{name} must be finite and >= 0 [{unit}], got {value!r}")
+    return v
+
+
+class VirtualRobot:
+    """Simulated 3-PRS with its drive and sensor chain.
+
+    Args:
+        params: the robot file (geometry, inertia, drive, friction, DAC, encoders, gravity).
+        seed: seeds encoder offsets and noise; the same seed and commands give the same run.
+        substeps: RK4 substeps per control period (>= 2).
+        friction: viscous + Coulomb friction with stick–slip (off: frictionless).
+        static_friction: breakaway force [N] of a stuck slider (default: Coulomb friction).
+        end_stops: spring–damper stops at ``geometry.stroke``.
+        stop_stiffness: [N/m]. stop_damping: [N·s/m] (0: elastic stops).
+        quantize_dac: round the command to the DAC's codes (off: only clip to its range).
+        force_noise: white force noise on each slider, standard deviation [N].
+        force_noise_relative: drive-force noise as a fraction of the force (std).
+        encoder_noise: measurement noise on the encoder reading [counts] (std, before
+            quantisation).
+        encoder_offsets: counter values at power-up (default: random, as on real cards).
+
+    Raises:
+        DynamicsError: an option out of bounds (named, with its unit).
+    """
+
+    def __init__(self, params: RobotParams, *, seed: int = 0, substeps: int = 4,
+                 friction: bool = True, static_friction: float | None = None,
+                 end_stops: bool = True, stop_stiffness: float = 1e6, stop_damping: float = 2e3,
+                 quantize_dac: bool = True, force_noise: float = 0.0,
+                 force_noise_relative: float = 0.0, encoder_noise: float = 0.0,
+                 encoder_offsets: npt.ArrayLike | None = None) -> None:
+        if not (isinstance(substeps, int) and 2 <= substeps <= 1000):
+            raise DynamicsError(f"substeps must be an integer in [2, 1000], got {substeps!r}")
+        drv, geo = params.drive, params.geometry
+        fc = drv.coulomb_friction
+        fs = fc if static_friction is None else _nonneg(static_friction, "static_friction", "N")
+        if fs < fc:
+            raise DynamicsError(f"static_friction = {fs:g} N must be >= drive.coulomb_friction = {fc:g} N")
+        self.params = params
+        self._rng = np.random.default_rng(seed)
+        self._phi = np.array(standard_parameters(params))
+        self._phi_bare = self._phi.copy()
+        ine = params.inertia
+        if ine.payload_mass > 0.0:
+            self._phi_bare[:10] -= platform_parameters(ine.payload_mass, ine.payload_com, ine.payload_inertia)
+        sp = np.zeros(SK.NSP)
+        sp[:6] = [geo.base_radius, geo.platform_radius, geo.rod_length, params.gravity, 1e-12, 50]
+        peak = min(drv.amplifier_peak_current, drv.motor_peak_torque / drv.torque_constant)
+        sp[SK.SP_DAC_LO], sp[SK.SP_DAC_HI] = drv.dac_range
+        sp[SK.SP_DAC_CODES] = float(1 << drv.dac_bits)
+        sp[SK.SP_AMP_GAIN], sp[SK.SP_I_PEAK] = drv.amplifier_gain, peak
+        sp[SK.SP_F_PER_A] = 2.0 * math.pi / drv.screw_lead * drv.torque_constant
+        sp[SK.SP_FS], sp[SK.SP_FRICTION] = fs, float(bool(friction))
+        sp[SK.SP_STROKE_LO], sp[SK.SP_STROKE_HI] = geo.stroke
+        sp[SK.SP_K_STOP] = _nonneg(stop_stiffness, "stop_stiffness", "N/m")
+        sp[SK.SP_C_STOP] = _nonneg(stop_damping, "stop_damping", "N*s/m")
+        sp[SK.SP_STOPS] = float(bool(end_stops))
+        sp[SK.SP_NSUB] = substeps
+        sp[SK.SP_NOISE_REL] = _nonneg(force_noise_relative, "force_noise_relative", "1")
+        sp[SK.SP_NOISE_ABS] = _nonneg(force_noise, "force_noise", "N")
+        sp[SK.SP_QUANTIZE] = float(bool(quantize_dac))
+        sp[SK.SP_CPM] = drv.counts_per_metre
+        sp[SK.SP_ENC_NOISE] = _nonneg(encoder_noise, "encoder_noise", "counts")
+        self._sp = sp
+        self._noisy = bool(sp[SK.SP_NOISE_REL] or sp[SK.SP_NOISE_ABS] or sp[SK.SP_ENC_NOISE])
+        self._noise = np.zeros((_NOISE_BLOCK, 9))
+        self._noise_row = _NOISE_BLOCK
+        bits = drv.encoder_counter_bits
+        self._bits = bits
+        self._mask = np.int64(-1) if bits == 64 else np.int64((1 << bits) - 1)
+        self._fixed_offsets = None if encoder_offsets is None else np.asarray(encoder_offsets, dtype=np.int64)
+        if self._fixed_offsets is not None and self._fixed_offsets.shape != (3,):
+            raise DynamicsError(f"encoder_offsets must be 3 counter values, got shape {self._fixed_offsets.shape}")
+        self._x = np.zeros(SK.NX)
+        self._saved = np.zeros(SK.NX)
+        self._scratch = np.zeros((2, SK.NX))
+        self._kin = np.zeros((D.NK, 6))
+        D.init_kin(self._kin)
+        self._vel = np.zeros((D.NV, 3))
+        self._acc = np.zeros((4, 3))
+        self._mm = np.zeros((3, 4))
+        self._rk = np.zeros((10, 3))
+        self._counts = np.zeros(3, dtype=np.int64)
+        self._offsets = np.zeros(3, dtype=np.int64)
+        self._volts = np.zeros(3)
+        self.reset()
+
+    def __repr__(self) -> str:
+        return f"VirtualRobot({self.params.name!r}, t={self.time:.6g} s)"
+
+    # -- state ----------------------------------------------------------------------------
+    def reset(self, sliders: npt.ArrayLike | None = None, *, pose: tuple[float, float, float] | None = None,
+              sliders_dot: npt.ArrayLike = (0.0, 0.0, 0.0)) -> None:
+        """Power up at a state: slider heights [m] or a pose (heave [m], roll, pitch [rad]).
+
+        Default: the home pose at rest. Encoder counters restart from new power-up offsets;
+        time restarts at 0. A slider at rest starts stuck when friction is on.
+
+        Raises:
+            DynamicsError: both or a malformed state; KinematicsError: not assemblable.
+        """
+        if sliders is not None and pose is not None:
+            raise DynamicsError("give sliders or pose, not both")
+        geo = self.params.geometry
+        if pose is not None:
+            s = np.array(kin.inverse_kinematics(geo, *pose).sliders)
+        elif sliders is not None:
+            s = np.array(sliders, dtype=np.float64).reshape(-1)
+        else:
+            s = np.array(kin.inverse_kinematics(geo, geo.home_heave, 0.0, 0.0).sliders)
+        sd = np.array(sliders_dot, dtype=np.float64).reshape(-1)
+        if s.shape != (3,) or sd.shape != (3,) or not (np.all(np.isfinite(s)) and np.all(np.isfinite(sd))):
+            raise DynamicsError(f"sliders [m] and sliders_dot [m/s] must be 3 finite values, got {s}, {sd}")
+        fk = kin.forward_kinematics(geo, s)
+        x = self._x
+        x[:] = 0.0
+        x[SK.X_S:SK.X_S + 3] = s
+        x[SK.X_SD:SK.X_SD + 3] = sd
+        x[SK.X_Q:SK.X_Q + 3] = fk.rod_angles
+        if self._sp[SK.SP_FRICTION]:
+            x[SK.X_STUCK:SK.X_STUCK + 3] = (sd == 0.0)
+            x[SK.X_DIR:SK.X_DIR + 3] = np.sign(sd)
+        if self._fixed_offsets is not None:
+            self._offsets[:] = self._fixed_offsets
+        else:
+            top = 1 << min(self._bits, 62)
+            self._offsets[:] = self._rng.integers(0, top, size=3, dtype=np.int64)
+        SK.encoders(x, self._sp, np.zeros(9), self._counts, self._offsets, self._mask)
+
+    @property
+    def time(self) -> float:
+        """Simulated time since reset [s]."""
+        return float(self._x[SK.X_T])
+
+    @property
+    def true_state(self) -> SimState:
+        """Sliders, velocities, exact pose, forces, DAC output and stick state."""
+        x = self._x
+        s = x[SK.X_S:SK.X_S + 3].copy()
+        fk = kin.forward_kinematics(self.params.geometry, s, x[SK.X_Q:SK.X_Q + 3].copy())
+        stuck = tuple(bool(v) for v in x[SK.X_STUCK:SK.X_STUCK + 3])
+        return SimState(float(x[SK.X_T]), _ro(s), _ro(x[SK.X_SD:SK.X_SD + 3].copy()), fk,
+                        _ro(x[SK.X_F:SK.X_F + 3].copy()), _ro(x[SK.X_VOUT:SK.X_VOUT + 3].copy()),
+                        stuck)  # type: ignore[arg-type]
+
+    @property
+    def parameters(self) -> Array:
+        """The standard parameters Φ being simulated (payload merged), read-only copy."""
+        return _ro(self._phi.copy())
+
+    def energy(self) -> Energy:
+        """Kinetic and potential energy [J]; the potential includes the end stops' springs."""
+        out = np.empty(2)
+        q = self._x[SK.X_Q:SK.X_Q + 3].copy()
+        st = T.energy(self._x[SK.X_S:SK.X_S + 3], q, self._x[SK.X_SD:SK.X_SD + 3], self._sp[:6],
+                      self._phi, self._kin, self._vel, self._acc, self._mm, out)
+        if st:
+            raise DynamicsError(f"energy: the state cannot be evaluated (status {st})")
+        return Energy(float(out[0]), float(out[1]) + SK.stop_energy(self._x[SK.X_S:SK.X_S + 3], self._sp))
+
+    # -- the control period ---------------------------------------------------------------
+    def step(self, volts: npt.ArrayLike, dt_control: float) -> None:
+        """Hold ``volts`` (3 commands [V]) on the DAC for one control period [s] and integrate.
+
+        The command is clipped and quantised by the DAC, the current clipped at the
+        amplifier's peak; a non-finite command is treated as 0 V (the card cannot output it).
+
+        Raises:
+            DynamicsError: a bad period, or the mechanism left its assembly region (then the
+                state is left at the start of the period).
+        """
+        v = volts if isinstance(volts, np.ndarray) and volts.dtype == np.float64 else np.asarray(volts, dtype=np.float64)
+        if v.shape != (3,):
+            raise DynamicsError(f"volts must be 3 commands [V], got shape {v.shape}")
+        if not (dt_control > 0.0 and dt_control <= 1.0):
+            raise DynamicsError(f"dt_control must be in (0, 1] [s], got {dt_control!r}")
+        if self._noisy:
+            if self._noise_row >= _NOISE_BLOCK:
+                self._noise = self._rng.standard_normal((_NOISE_BLOCK, 9))
+                self._noise_row = 0
+            noise = self._noise[self._noise_row]
+            self._noise_row += 1
+        else:
+            noise = self._noise[0]
+        saved = self._saved
+        saved[:] = self._x
+        st = SK.step(self._x, self._sp, self._phi, v, noise, float(dt_control), self._kin, self._vel,
+                     self._acc, self._mm, self._rk, self._scratch, self._counts, self._offsets, self._mask)
+        if st:
+            self._x[:] = saved
+            s = saved[SK.X_S:SK.X_S + 3]
+            raise DynamicsError(f"simulation left the assembly region at t = {saved[SK.X_T]:.6g} s "
+                                f"(sliders {s.tolist()} m): the rods cannot reach the platform")
+
+    def read_encoders(self) -> npt.NDArray[np.int64]:
+        """Raw counter values as the counter card reports them (wrap at its width)."""
+        out = self._counts.copy()
+        return out.view(np.uint64) if self._bits == 64 else out
+
+    # -- run-time changes -----------------------------------------------------------------
+    def set_payload(self, mass: float, com: npt.ArrayLike = (0.0, 0.0, 0.0),
+                    inertia: npt.ArrayLike = ((0.0, 0.0, 0.0),) * 3) -> None:
+        """Replace the payload on the platform: mass [kg], COM [m] and inertia about it [kg·m²]
+        in platform axes. The slider velocities are kept (the change is instantaneous)."""
+        m = _nonneg(mass, "payload mass", "kg")
+        c = np.asarray(com, dtype=np.float64)
+        i_c = np.asarray(inertia, dtype=np.float64)
+        if i_c.shape == (3,):
+            i_c = np.diag(i_c)
+        if c.shape != (3,) or i_c.shape != (3, 3) or not (np.all(np.isfinite(c)) and np.all(np.isfinite(i_c))):
+            raise DynamicsError("payload com must be 3 finite values [m] and inertia a 3x3 or diagonal [kg*m^2]")
+        if not np.allclose(i_c, i_c.T, atol=1e-12) or np.linalg.eigvalsh(i_c)[0] < -1e-12:
+            raise DynamicsError("payload inertia must be symmetric positive semi-definite [kg*m^2]")
+        phi = self._phi_bare.copy()
+        phi[:10] += platform_parameters(m, c, i_c)
+        self._phi[:] = phi
+
+    def set_disturbance(self, forces: npt.ArrayLike) -> None:
+        """Constant external force on each slider [N] (added to the drives) until changed."""
+        f = np.asarray(forces, dtype=np.float64)
+        if f.shape != (3,) or not np.all(np.isfinite(f)):
+            raise DynamicsError(f"disturbance must be 3 finite forces [N], got {forces!r}")
+        self._sp[SK.SP_DIST:SK.SP_DIST + 3] = f
