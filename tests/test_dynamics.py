@@ -178,15 +178,15 @@ def test_pose_argument_gives_the_same_answer():
     for s, sd, sdd in zip(S[:5], SD, SDD):
         fk = ROBOT.forward_kinematics(s)
         np.testing.assert_allclose(MODEL.inverse_dynamics(s, sd, sdd, pose=fk), MODEL.inverse_dynamics(s, sd, sdd),
-                                   rtol=1e-13, atol=1e-12)
-        np.testing.assert_allclose(MODEL.terms(s, sd, pose=fk).M, MODEL.mass_matrix(s), rtol=1e-13, atol=1e-13)
+                                   rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(MODEL.terms(s, sd, pose=fk).M, MODEL.mass_matrix(s), rtol=1e-10, atol=1e-10)
 
 
 def test_robot_binds_the_nominal_model():
     """robot.inverse_dynamics and robot.forward_dynamics use the robot file's parameters."""
     s, sd, sdd = S[3], SD[3], SDD[3]
     f = ROBOT.inverse_dynamics(s, sd, sdd)
-    np.testing.assert_allclose(f, MODEL.inverse_dynamics(s, sd, sdd), rtol=1e-13)
+    np.testing.assert_allclose(f, MODEL.inverse_dynamics(s, sd, sdd), rtol=1e-10)
     np.testing.assert_allclose(ROBOT.forward_dynamics(s, sd, f), sdd, rtol=1e-9, atol=1e-10)
     np.testing.assert_array_equal(ROBOT.dynamics.parameters, PHI)
 

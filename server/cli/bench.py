@@ -14,6 +14,7 @@ __all__ = ["register"]
 BENCHMARKS: dict[str, str] = {
     "control": "one full control step per law (FK, velocities, model, law, volts)",
     "kinematics": "warm FK, single IK, batched IK throughput",
+    "sim": "virtual robot x real time at 1 kHz, dynamics per-call costs, MuJoCo alongside",
 }
 
 

@@ -72,7 +72,8 @@ class VirtualRobot:
     Args:
         params: the robot file (geometry, inertia, drive, friction, DAC, encoders, gravity).
         seed: seeds encoder offsets and noise; the same seed and commands give the same run.
-        substeps: RK4 substeps per control period (>= 2).
+        substeps: RK4 substeps per control period (>= 2; 2 gives a 0.5 ms step at 1 kHz,
+            energy conserved to ~1e-8 over 10 s, see the tests).
         friction: viscous + Coulomb friction with stick–slip (off: frictionless).
         static_friction: breakaway force [N] of a stuck slider (default: Coulomb friction).
         end_stops: spring–damper stops at ``geometry.stroke``.
@@ -88,7 +89,7 @@ class VirtualRobot:
         DynamicsError: an option out of bounds (named, with its unit).
     """
 
-    def __init__(self, params: RobotParams, *, seed: int = 0, substeps: int = 4,
+    def __init__(self, params: RobotParams, *, seed: int = 0, substeps: int = 2,
                  friction: bool = True, static_friction: float | None = None,
                  end_stops: bool = True, stop_stiffness: float = 1e6, stop_damping: float = 2e3,
                  quantize_dac: bool = True, force_noise: float = 0.0,
