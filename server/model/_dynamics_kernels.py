@@ -34,7 +34,9 @@ from server.model._kernels import COS, SIN
 
 __all__: list[str] = []  # implementation module
 
-_JIT = dict(cache=True, nogil=True, fastmath=False)
+_JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+# Small helpers are inlined at numba-IR level: no call overhead or array refcounting.
+_INLINE = dict(_JIT, inline="always")
 
 # -- parameter layout -------------------------------------------------------------------
 P_M, P_MX, P_MY, P_MZ, P_IXX, P_IXY, P_IXZ, P_IYY, P_IYZ, P_IZZ = range(10)
@@ -76,7 +78,7 @@ NV = 12
 FK_OK, FK_MAXITER, FK_SINGULAR, FK_NONFINITE, KIN_SINGULAR = 0, 1, 2, 3, 4
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _cross(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float
            ) -> tuple[float, float, float]:
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
@@ -93,7 +95,7 @@ def init_kin(kin: np.ndarray) -> None:
     kin[K_Q, 3] = 0.0
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _sync_trig(q: np.ndarray, kin: np.ndarray) -> None:
     """Bring the stored cos q_i, sin q_i to q.
 
@@ -125,7 +127,7 @@ def _sync_trig(q: np.ndarray, kin: np.ndarray) -> None:
         kin[K_Q, 3] = 0.0 if exact else n + 1.0
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _joints(s: np.ndarray, q: np.ndarray, g: float, l: float, kin: np.ndarray) -> None:
     """Joints P_i = (g − l·cos q_i)·e_i + (s_i − l·sin q_i)·z; stores cos q_i, sin q_i."""
     _sync_trig(q, kin)
@@ -196,7 +198,7 @@ def fk(s: np.ndarray, q: np.ndarray, g: float, h: float, l: float, tol: float,
     return FK_MAXITER, max_iter
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _solve3_rows(m: np.ndarray, r0: int, b: np.ndarray, out: np.ndarray) -> float:
     """Solve m[r0:r0+3, 0:3]·x = b by Cramer's rule; returns the determinant."""
     a00, a01, a02 = m[r0, 0], m[r0, 1], m[r0, 2]
@@ -222,7 +224,7 @@ def _solve3_rows(m: np.ndarray, r0: int, b: np.ndarray, out: np.ndarray) -> floa
     return det
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _inv3(m: np.ndarray, r0: int, c0: int, out: np.ndarray, o0: int, oc: int) -> float:
     """out[o0:o0+3, oc:oc+3] = m[r0:r0+3, c0:c0+3]⁻¹ (adjugate); returns the determinant."""
     a00, a01, a02 = m[r0, c0], m[r0, c0 + 1], m[r0, c0 + 2]
@@ -245,7 +247,7 @@ def _inv3(m: np.ndarray, r0: int, c0: int, out: np.ndarray, o0: int, oc: int) ->
     return det
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _twist_solve(kin: np.ndarray, x: np.ndarray) -> None:
     """x <- A⁻¹·x (x = (b1, b2), 6 values; the result is (v, ω)) by the block factors.
 
@@ -414,7 +416,7 @@ def vel_zero(vel: np.ndarray) -> None:
             vel[r, c] = 0.0
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _accels(kin: np.ndarray, vel: np.ndarray, sdd: np.ndarray, grav: float, out: np.ndarray) -> None:
     """Rows of out (4, 3): p̈ + g·z, ω̇, q̈, (unused) at the accelerations s̈."""
     for r in range(3):
@@ -427,7 +429,7 @@ def _accels(kin: np.ndarray, vel: np.ndarray, sdd: np.ndarray, grav: float, out:
     out[0, 2] += grav
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _to_local(kin: np.ndarray, x: float, y: float, z: float) -> tuple[float, float, float]:
     """Rᵀ·(x, y, z): a base-frame vector in platform axes."""
     return (kin[K_R, 0] * x + kin[K_R + 1, 0] * y + kin[K_R + 2, 0] * z,
@@ -435,7 +437,7 @@ def _to_local(kin: np.ndarray, x: float, y: float, z: float) -> tuple[float, flo
             kin[K_R, 2] * x + kin[K_R + 1, 2] * y + kin[K_R + 2, 2] * z)
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _project(kin: np.ndarray, f0: float, f1: float, f2: float, n0: float, n1: float,
              n2: float) -> tuple[float, float, float]:
     """J_vᵀ·R·f' + J_ωᵀ·R·n': slider forces of a platform wrench (f', n') in platform axes."""
@@ -454,7 +456,7 @@ def _project(kin: np.ndarray, f0: float, f1: float, f2: float, n0: float, n1: fl
     return out0, out1, out2
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _put(out: np.ndarray, row0: int, col: int, v: tuple[float, float, float]) -> None:
     out[row0, col] += v[0]
     out[row0 + 1, col] += v[1]

@@ -21,7 +21,7 @@ from server.model import _dynamics_kernels as D
 
 __all__: list[str] = []  # implementation module
 
-_JIT = dict(cache=True, nogil=True, fastmath=False)
+_JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 
 ROUTE_DIRECT, ROUTE_REGRESSOR = 0, 1
 BAD_INPUT = 5  # a non-finite velocity, acceleration or force (FK/KIN codes are 0-4)

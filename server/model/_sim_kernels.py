@@ -26,7 +26,8 @@ from server.model import _dynamics_terms as T
 
 __all__: list[str] = []  # implementation module; the public API is server.model.simulator
 
-_JIT = dict(cache=True, nogil=True, fastmath=False)
+_JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+_INLINE = dict(_JIT, inline="always")
 
 # -- sim parameter vector sp (the first six entries are the `geo` of solve_state) --------
 SP_DAC_LO, SP_DAC_HI, SP_DAC_CODES, SP_AMP_GAIN, SP_I_PEAK, SP_F_PER_A = 6, 7, 8, 9, 10, 11
@@ -41,7 +42,7 @@ NX = 22
 STEP_OK = 0
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def drive_force(v: float, sp: np.ndarray) -> tuple[float, float]:
     """(DAC output [V], slider force [N]) for a commanded voltage: clip, quantise, amplify."""
     lo, hi = sp[SP_DAC_LO], sp[SP_DAC_HI]
@@ -59,7 +60,7 @@ def drive_force(v: float, sp: np.ndarray) -> tuple[float, float]:
     return out, cur * sp[SP_F_PER_A]
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _stop_force(s: float, sd: float, sp: np.ndarray) -> float:
     if sp[SP_STOPS] == 0.0:
         return 0.0
@@ -132,7 +133,7 @@ def accel(s: np.ndarray, sd: np.ndarray, q: np.ndarray, f: np.ndarray, x: np.nda
     return 0
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _release(x: np.ndarray, sp: np.ndarray, hold: np.ndarray) -> bool:
     """Release the stuck slider whose holding force most exceeds static friction, if any."""
     worst = -1
@@ -201,7 +202,7 @@ def _rk4(x: np.ndarray, h: float, sp: np.ndarray, phi: np.ndarray, kin: np.ndarr
 _CONTACT_SPLIT = 16  # finer RK4 steps around end-stop contacts (two levels)
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _contact_mask(x: np.ndarray, sp: np.ndarray) -> int:
     """Bit i set when slider i is beyond a stroke limit (compressing its end stop)."""
     m = 0
@@ -213,7 +214,7 @@ def _contact_mask(x: np.ndarray, sp: np.ndarray) -> int:
     return m
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _moving_contact(x: np.ndarray, sp: np.ndarray, m: int) -> bool:
     for i in range(3):
         if (m >> i) & 1 and abs(x[X_SD + i]) > 1e-4:
