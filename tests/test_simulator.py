@@ -249,3 +249,16 @@ def test_leaving_the_assembly_region_is_reported_and_the_state_kept():
             sim.step(np.array([10.0, -10.0, 0.0]), DT)
     state = sim.true_state  # still a valid, assembled state
     assert _closure_errors(state)[0] < 1e-9
+
+
+def test_sim_benchmark_reports_every_figure():
+    """bench sim returns the x-real-time rate, per-call stats of the dynamics and MuJoCo's figures."""
+    from server.bench import sim as bench_sim
+
+    r = bench_sim.run(ROBOT, seconds=0.3, n=200)
+    assert r["sim_seconds_per_wall_second"] > 0 and r["sim_step_with_encoders"]["n"] == 290
+    for name in ("inverse_dynamics", "mass_matrix", "coriolis_matrix", "gravity", "terms"):
+        assert 0 < r["calls"][name]["median_us"] <= r["calls"][name]["p99_us"]
+    if "mujoco" in r:
+        assert r["ratio_ours_to_mujoco"] > 0
+    assert "x real time" in bench_sim.report(r)

@@ -14,6 +14,7 @@ from server.model.dynamics import (
 from server.model.kinematics import FKSolution, IKBatch, IKSolution, Motion, Pose
 from server.model.params import RobotParams, default_robot_path, load_params
 from server.model.robot import Robot, load_robot
+from server.model.simulator import SimState, VirtualRobot
 from server.model.workspace import Reachability, WorkspaceMap
 
 __all__ = [
@@ -30,6 +31,8 @@ __all__ = [
     "Robot",
     "RobotParams",
     "STANDARD_PARAMETER_NAMES",
+    "SimState",
+    "VirtualRobot",
     "WorkspaceMap",
     "base_parameters",
     "default_robot_path",
