@@ -31,7 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--period", type=float, default=None, metavar="S",
                    help="control period [s] (paper: 0.010; default: the robot's, 0.001)")
     p.add_argument("--model", metavar="FILE", default=None,
-                   help="identified-model file (prs3 identify); default: identify on the virtual robot first")
+                   help="identified-model file (prs3 identify); default: identify on the virtual robot first "
+                        "(the model is saved as DIR/identified_model.toml for reuse)")
     p.add_argument("--model-source", choices=("identified", "nominal", "perturbed"), default="identified",
                    help="without --model: identify (default), the nominal model, or nominal with "
                         "seeded parameter errors")
@@ -84,6 +85,9 @@ def _run(args: argparse.Namespace) -> int:
                                   laws=_laws(args, ex.SWEEP_LAWS), files=files)
         out = Path(args.out) if args.out else Path("runs") / f"experiment-{args.name}"
         written = ex.write_outputs(result, out)
+        saved = setup.save_identified_model(out / "identified_model.toml")
+        if saved is not None:
+            written["model"] = [str(saved)]
     except (Prs3Error, ValueError) as exc:
         return fail(str(exc), as_json=args.json, reason=type(exc).__name__)
     payload = {**result.as_dict(), "out": str(out), "files": written}
@@ -94,5 +98,6 @@ def _run(args: argparse.Namespace) -> int:
 def _text(result, out: Path) -> str:
     lines = [result.markdown().split("\n## Conditions")[0].rstrip(), "",
              f"model: {result.conditions['model']}", f"period: {result.conditions['period_s']:g} s",
+             f"payload mismatch: {result.conditions['payload_mismatch_kg']:g} kg",
              f"written to {out}/ (table.md, result.json, logs/*.parquet, *.png)"]
     return "\n".join(lines)

@@ -100,6 +100,20 @@ class Setup:
     model_description: str
     model_source: str
     info: dict[str, Any] = field(default_factory=dict)
+    identification: Any = field(default=None, repr=False)
+    """The identification result when the model was identified here (else ``None``)."""
+
+    def save_identified_model(self, path: str | Path) -> Path | None:
+        """Write the model identified here as a model file (reuse with ``--model``); ``None`` if none."""
+        result = self.identification
+        if result is None:
+            return None
+        from server.model.model_file import save_model
+
+        est = result.estimate
+        return save_model(path, self.robot.params, result.base, est.values, est.std,
+                          condition_number=float(est.condition),
+                          validation_force_rms_percent=float(result.validation_error_percent))
 
     @property
     def period(self) -> float:
@@ -150,7 +164,7 @@ def _perturbed(params: RobotParams, relative: float, seed: int) -> DynamicModel:
                         gravity=params.gravity)
 
 
-def _identified(robot: Robot, seed: int) -> tuple[DynamicModel, dict[str, Any]] | None:
+def _identified(robot: Robot, seed: int) -> tuple[DynamicModel, dict[str, Any], Any] | None:
     """Identify the model on the virtual robot, if identification is available."""
     try:
         from server.model.identification import identify  # type: ignore[attr-defined]
@@ -163,7 +177,22 @@ def _identified(robot: Robot, seed: int) -> tuple[DynamicModel, dict[str, Any]] 
         value = getattr(result, key, None)
         if isinstance(value, (int, float)):
             info[f"identification_{key}"] = float(value)
-    return model, info
+    return model, info, result
+
+
+PAYLOAD_RADIUS, PAYLOAD_HEIGHT = 0.08, 0.05
+"""The mismatched payload is a solid cylinder of this radius and height [m] on the platform."""
+
+
+def _payload(params: RobotParams, mass: float) -> dict[str, Any]:
+    """Inertia section with ``mass`` [kg] more payload: a solid cylinder standing on the platform."""
+    if params.inertia.payload_mass > 0.0:
+        raise ConfigError("payload_mismatch needs a robot file without a payload "
+                          f"(inertia.payload_mass = {params.inertia.payload_mass:g} kg)")
+    r, h = PAYLOAD_RADIUS, PAYLOAD_HEIGHT
+    side, axial = mass * (3 * r * r + h * h) / 12.0, mass * r * r / 2.0
+    return {"payload_mass": mass, "payload_com": [0.0, 0.0, h / 2.0],
+            "payload_inertia": [[side, 0.0, 0.0], [0.0, side, 0.0], [0.0, 0.0, axial]]}
 
 
 def prepare(robot: Robot, conditions: Conditions) -> Setup:
@@ -176,8 +205,9 @@ def prepare(robot: Robot, conditions: Conditions) -> Setup:
     params = robot.params
     plant = params
     if c.payload_mismatch > 0.0:
-        plant = params.replace(inertia={"payload_mass": params.inertia.payload_mass + c.payload_mismatch})
+        plant = params.replace(inertia=_payload(params, c.payload_mismatch))
     info: dict[str, Any] = {}
+    identification = None
     source: str = c.model
     if c.model == "file":
         from server.model.model_file import load_model
@@ -191,7 +221,7 @@ def prepare(robot: Robot, conditions: Conditions) -> Setup:
     else:
         found = _identified(robot, c.seed) if c.model == "identified" else None
         if found is not None:
-            model, info = found
+            model, info, identification = found
             text = f"identified on the virtual robot (server.model.identification, seed {c.seed})"
         else:
             source = "perturbed"
@@ -200,5 +230,6 @@ def prepare(robot: Robot, conditions: Conditions) -> Setup:
             text = (f"nominal with seeded {c.perturbation:.0%} relative errors on every inertial and "
                     f"friction parameter{why}")
     if c.payload_mismatch > 0.0:
-        text += f"; the plant carries {c.payload_mismatch:g} kg of payload the model does not know"
-    return Setup(robot, plant, model, c, text, source, info)
+        text += (f"; the plant carries {c.payload_mismatch:g} kg of payload the model does not know "
+                 f"(a cylinder r = {PAYLOAD_RADIUS:g} m, h = {PAYLOAD_HEIGHT:g} m on the platform)")
+    return Setup(robot, plant, model, c, text, source, info, identification)
