@@ -1,8 +1,8 @@
 """The paper's experiments (§5) on the virtual robot: shortened runs at 10 ms, one full-length check.
 
-The model of these tests is the nominal one with seeded 5 % errors on every parameter
-(``model="perturbed"``): identification on the virtual robot takes minutes, too long here;
-the experiments' default is the identified model (the CLI runs identification first).
+The shortened tests use the nominal model with seeded 5 % errors on every parameter
+(``model="perturbed"``, a harder case than identification, and independent of it); the
+full-length check uses the experiments' default, the model identified on the virtual robot.
 """
 
 from __future__ import annotations
@@ -160,9 +160,10 @@ def test_experiment_gains_are_valid_and_faster_at_1ms(robot, setup10):
 
 @pytest.mark.slow
 def test_full_length_tracking_meets_the_bounds_at_10ms_and_1ms(robot):
-    """Full 20 s tracking: Paden–Panja ≤ 0.8 mm per joint at 10 ms and ≤ 0.08 mm (10× better) at 1 ms."""
+    """Full 20 s tracking on the identified model: Paden–Panja ≤ 0.8 mm per joint at 10 ms, ≤ 0.08 mm at 1 ms."""
     for period, bound in ((0.01, PAPER_PADEN_RMS), (0.001, PAPER_PADEN_RMS / 10)):
-        setup = prepare(robot, Conditions(period=period, model="perturbed", seed=1))
+        setup = prepare(robot, Conditions(period=period, seed=1))
+        assert setup.model_source == "identified" and setup.identification is not None
         result = run_tracking(setup, laws=("paden-panja", "pid"))
         paden, pid = result.row("paden-panja").errors.rms, result.row("pid").errors.rms
         assert all(r <= bound for r in paden), (period, paden)
