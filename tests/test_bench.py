@@ -24,12 +24,13 @@ def test_kinematics_benchmark_reports_every_figure(robot):
 
 
 def test_control_benchmark_times_every_law(robot):
-    """bench control times the full ControlCycle step of each of the nine laws (median <= p99)."""
+    """bench control times the full ControlCycle step of each of the nine laws, both model routes (median <= p99)."""
     from server.bench import control
     from server.control import BUILTIN_CONTROLLERS
 
     r = control.run(robot, n=200, seconds=1.0)
-    assert [row["controller"] for row in r["laws"]] == [cls.name for cls in BUILTIN_CONTROLLERS]
+    assert [row["controller"] for row in r["laws"]] == [cls.name for cls in BUILTIN_CONTROLLERS] * 2
+    assert {row["route"] for row in r["laws"]} == {"direct", "regressor"}
     for row in r["laws"]:
         assert 0 < row["median_us"] <= row["p99_us"] <= row["max_us"] and row["n"] == 200
     assert r["worst_median_us"] == max(row["median_us"] for row in r["laws"])

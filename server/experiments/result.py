@@ -96,7 +96,7 @@ class ExperimentResult:
         for r in self.rows:
             e = r.errors
             cells = [e.controller] + ([f"{r.frequency:.4g}"] if freq else [])
-            cells += [f"{v:.5f}" for v in e.sum_error] + [f"{v:.6f}" for v in e.rms]
+            cells += [f"{v:.4g}" for v in e.sum_error] + [f"{v:.4g}" for v in e.rms]
             lines.append("| " + " | ".join(cells) + " |")
         if self.summary:
             lines += ["", "## Summary", ""]
