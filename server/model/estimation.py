@@ -17,7 +17,7 @@ from scipy.signal import butter, sosfiltfilt
 
 from server.errors import Prs3Error
 
-__all__ = ["Estimate", "IllConditionedError", "filtered_states", "weighted_least_squares"]
+__all__ = ["Estimate", "IllConditionedError", "filtered_states", "relevant_parameters", "weighted_least_squares"]
 
 Array = npt.NDArray[np.float64]
 
@@ -117,3 +117,51 @@ def weighted_least_squares(k: Array, f: Array, joint: npt.NDArray[np.int_], *,
     res = f - k @ phi
     sig = np.array([math.sqrt(np.mean(res[joint == j] ** 2)) if np.any(joint == j) else 0.0 for j in range(3)])
     return Estimate(phi, np.sqrt(np.diag(cov)), sig, cond, m)
+
+
+def relevant_parameters(k: Array, f: Array, joint: npt.NDArray[np.int_], *,
+                        prior: npt.ArrayLike | None = None, tolerance: float = 0.01,
+                        max_condition: float = 1e4) -> tuple[tuple[int, ...], Array, Estimate]:
+    """Identify only the parameters the data can tell apart (relevant parameters).
+
+    As in the paper's identification methodology (Díaz-Rodríguez et al. 2010, "in terms of
+    relevant parameters"): repeatedly set aside the parameter with the largest relative
+    standard deviation σ/|Φ| as long as the residual RMS grows by less than ``tolerance``
+    (relative) over the full fit, each set-aside parameter counting as 0 — so the choice
+    depends on the data alone, never on the prior. Then a parameter set aside takes its
+    ``prior`` value (the nominal model's; 0 without a prior) and the others are fitted to
+    F − K_aside·Φ_prior.
+    Such parameters carry a negligible share of the force, but near-collinear with others
+    (a rod's first moment, whose gravity term nearly equals its slider's) they would
+    otherwise trade off against them and spoil both.
+
+    Returns:
+        The fitted column indices (ascending), the full parameter vector (fitted values and
+        priors), and the estimate over the fitted columns.
+    """
+    p = k.shape[1]
+    phi0 = np.zeros(p) if prior is None else np.asarray(prior, dtype=np.float64)
+    keep = list(range(p))
+
+    def fit(cols: list[int], base: Array) -> tuple[Estimate, float]:
+        aside = [j for j in range(p) if j not in cols]
+        target = f - k[:, aside] @ base[aside]
+        est = weighted_least_squares(k[:, cols], target, joint, max_condition=math.inf)
+        return est, math.sqrt(float(np.mean((target - k[:, cols] @ est.values) ** 2)))
+
+    zero = np.zeros(p)
+    est, full = fit(keep, zero)
+    while len(keep) > 1:
+        worst = int(np.argmax(est.relative_std))
+        trial = keep[:worst] + keep[worst + 1:]
+        cand, rms = fit(trial, zero)
+        if rms > full * (1.0 + tolerance):
+            break
+        keep, est = trial, cand
+    est, _ = fit(keep, phi0)
+    if not est.condition <= max_condition:
+        raise IllConditionedError(f"the identification regressor is ill-conditioned even over its relevant "
+                                  f"parameters: condition number {est.condition:.3g} > bound {max_condition:g}")
+    phi = phi0.copy()
+    phi[keep] = est.values
+    return tuple(keep), phi, est

@@ -22,13 +22,18 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import minimize
 
+from server.errors import KinematicsError, Prs3Error
 from server.model.kinematics import JointSamples, joint_samples
 from server.model.params import RobotParams
 from server.model.workspace import reach_codes
 
-__all__ = ["FourierExcitation", "column_scaled_condition", "optimise_excitation"]
+__all__ = ["ExcitationError", "FourierExcitation", "column_scaled_condition", "optimise_excitation"]
 
 Array = npt.NDArray[np.float64]
+
+
+class ExcitationError(Prs3Error, ValueError):
+    """No excitation satisfies the workspace and speed limits."""
 
 
 @dataclass(frozen=True)
@@ -96,8 +101,9 @@ def column_scaled_condition(k: Array) -> float:
 
 def optimise_excitation(params: RobotParams, base_regressor: Callable[[Array, Array, Array, Array], Array], *,
                         harmonics: int = 5, base_frequency: float = 0.2, samples: int = 400,
-                        margin: float = 0.85, speed_fraction: float = 0.5, seed: int = 0,
-                        restarts: int = 4, max_iter: int = 150) -> tuple[FourierExcitation, float]:
+                        margin: float = 0.85, speed_fraction: float = 0.8, seed: int = 0,
+                        candidates: int = 200, restarts: int = 2, max_evaluations: int = 800
+                        ) -> tuple[FourierExcitation, float]:
     """Optimise the free Fourier coefficients for the base regressor's condition number.
 
     Args:
@@ -108,9 +114,10 @@ def optimise_excitation(params: RobotParams, base_regressor: Callable[[Array, Ar
         samples: samples per period used by the optimiser.
         margin: share of each task range the path may use.
         speed_fraction: share of the motor's top speed the sliders may reach.
-        seed: random starts.
-        restarts: number of random starts; the best feasible result is kept.
-        max_iter: iterations of the local optimiser per start.
+        seed: seeds the random candidates.
+        candidates: random coefficient sets screened.
+        restarts: best candidates refined by the local search (Powell).
+        max_evaluations: objective evaluations per refinement.
 
     Returns:
         The excitation and its column-scaled condition number.
@@ -133,25 +140,43 @@ def optimise_excitation(params: RobotParams, base_regressor: Callable[[Array, Ar
             return math.inf, math.inf
         speed = np.maximum(np.abs(js.sliders_dot) - vmax, 0.0) / vmax
         penalty = float((over ** 2).sum() + (speed ** 2).sum())
-        cond = column_scaled_condition(base_regressor(np.asarray(js.sliders), np.asarray(js.sliders_dot),
-                                                      np.asarray(js.sliders_ddot), np.asarray(js.pose6)))
-        return cond, penalty
+        if penalty > 0.0 or np.any(reach_codes(params, pos) != 0):
+            # Outside the allowed region: only the distance to it counts, so the search
+            # walks back in, and no regressor is built at poses the robot must not take.
+            return math.inf, max(penalty, 1e-12)
+        try:
+            k = base_regressor(np.asarray(js.sliders), np.asarray(js.sliders_dot),
+                               np.asarray(js.sliders_ddot), np.asarray(js.pose6))
+        except KinematicsError:
+            return math.inf, math.inf
+        return column_scaled_condition(k), 0.0
 
     def objective(x: Array) -> float:
         cond, penalty = evaluate(x)
-        return math.log(cond) + 1e4 * penalty if math.isfinite(cond) else 1e6
+        if math.isfinite(cond):
+            return math.log(cond)
+        return 50.0 + 1e4 * penalty if math.isfinite(penalty) else 1e6
 
     rng = np.random.default_rng(seed)
     wf = 2 * math.pi * base_frequency
     # Rate amplitudes that keep a harmonic's position excursion within about a quarter range.
     scale = np.tile(np.repeat(half * wf / (2 * harmonics), harmonics - 1), 2)
-    best: tuple[float, Array] | None = None
-    for _ in range(restarts):
+    # A random screen of candidates, then a bounded local refinement of the best few: the
+    # objective is cheap (~1 ms) but a full local search from every start costs minutes.
+    screened: list[tuple[float, Array]] = []
+    for _ in range(candidates):
         x0 = rng.normal(0.0, 1.0, nfree) * scale
-        res = minimize(objective, x0, method="Powell", options={"maxiter": max_iter, "xtol": 1e-4, "ftol": 1e-4})
-        cond, penalty = evaluate(res.x)
-        if penalty < 1e-9 and math.isfinite(cond) and (best is None or cond < best[0]):
-            best = (cond, res.x)
+        screened.append((objective(x0), x0))
+    screened.sort(key=lambda item: item[0])
+    best: tuple[float, Array] | None = None
+    for _, x0 in screened[:restarts]:
+        res = minimize(objective, x0, method="Powell",
+                       options={"maxfev": max_evaluations, "xtol": 1e-3, "ftol": 1e-3})
+        for x in (res.x, x0):
+            cond, penalty = evaluate(x)
+            if penalty == 0.0 and math.isfinite(cond) and (best is None or cond < best[0]):
+                best = (cond, x)
     if best is None:
-        raise RuntimeError("no feasible excitation found: widen the workspace ranges or lower the harmonics")
+        raise ExcitationError("no feasible excitation found: widen the workspace ranges, lower the "
+                              "harmonics or the base frequency")
     return FourierExcitation.from_free(base_frequency, home, best[1], harmonics), best[0]

@@ -60,8 +60,9 @@ class IdentifiedModel:
 
 
 def save_model(path: str | Path, params: RobotParams, base: BaseParameters, values: npt.ArrayLike,
-               std: npt.ArrayLike, **info: Any) -> Path:
-    """Write a model file; ``info`` adds scalar entries to the [model] table."""
+               std: npt.ArrayLike, *, identified: list[bool] | None = None, **info: Any) -> Path:
+    """Write a model file; ``identified`` flags estimated (vs nominal) parameters; ``info``
+    adds scalar entries to the [model] table."""
     values, std = np.asarray(values, dtype=float), np.asarray(std, dtype=float)
     if values.shape != (base.count,) or std.shape != (base.count,):
         raise ValueError(f"values and std must have {base.count} entries, got {values.shape}, {std.shape}")
@@ -70,8 +71,9 @@ def save_model(path: str | Path, params: RobotParams, base: BaseParameters, valu
         "model": {"format": FORMAT, "version": _VERSION, "robot": params.name,
                   "geometry": {k: getattr(g, k) for k in _GEOMETRY_KEYS}, "gravity": params.gravity,
                   **{k: v for k, v in info.items() if v is not None}},
-        "parameter": [{"name": n, "combination": d, "value": float(v), "std": float(s)}
-                      for n, d, v, s in zip(base.names, base.descriptions, values, std)],
+        "parameter": [{"name": n, "combination": d, "value": float(v), "std": float(s),
+                       "identified": bool(True if identified is None else identified[i])}
+                      for i, (n, d, v, s) in enumerate(zip(base.names, base.descriptions, values, std))],
     }
     out = Path(path)
     out.write_text(tomli_w.dumps(doc))

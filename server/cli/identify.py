@@ -1,0 +1,50 @@
+"""``prs3 identify``: dynamic parameter identification on the virtual robot."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from server.cli._common import add_robot_argument, load_robot_arg
+
+__all__ = ["register"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("identify", help="identify the dynamic base parameters on the virtual robot")
+    add_robot_argument(p)
+    p.add_argument("--out", metavar="FILE", default="model.toml", help="identified model file to write (TOML)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the excitation search, plant and noise")
+    p.add_argument("--periods", type=int, default=12, help="excitation periods to run")
+    p.add_argument("--force-noise", type=float, default=0.01, help="relative drive-force noise (0.01 = 1%%)")
+    p.add_argument("--json", action="store_true", help="print the table as JSON")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from server.model.identification import identify
+
+    robot = load_robot_arg(args)
+    res = identify(robot, seed=args.seed, periods=args.periods, force_noise=args.force_noise)
+    out = res.save(Path(args.out), robot)
+    s = res.settings
+    if args.json:
+        print(json.dumps({
+            "model_file": str(out), "condition_number": res.estimate.condition,
+            "validation_force_rms_percent": res.validation_error_percent, "settings": s,
+            "parameters": [{"name": r.name, "combination": r.combination, "true": r.true, "estimate": r.estimate,
+                            "std": r.std, "relative_error": r.relative_error, "share": r.contribution,
+                            "identified": r.identified} for r in res.rows]}, indent=2))
+        return 0
+    print(res.table())
+    print(f"\n{s['identified']} of {res.base.count} base parameters identified from {s['rows']} equations "
+          f"({s['periods']} periods of a {s['harmonics']}-harmonic Fourier excitation at {s['base_frequency_hz']:g} Hz, "
+          f"{100 * s['force_noise_relative']:g}% force noise, 1/{s['encoder_counts_per_metre']:g} m encoder quantum, "
+          f"{s['dac_bits']}-bit DAC)")
+    print(f"condition number (weighted, column-scaled): {res.estimate.condition:.4g}; planned excitation "
+          f"over all {res.base.count}: {res.planned_condition:.4g}")
+    print(f"validation on another trajectory: force RMS error {res.validation_rms_error:.4g} N = "
+          f"{res.validation_error_percent:.3f}% of the RMS force {res.validation_rms_force:.4g} N")
+    print(f"model written to {out}")
+    return 0
