@@ -108,6 +108,8 @@ class Setup:
         result = self.identification
         if result is None:
             return None
+        if hasattr(result, "save"):
+            return Path(result.save(path, self.robot))
         from server.model.model_file import save_model
 
         est = result.estimate
