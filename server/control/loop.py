@@ -1,0 +1,705 @@
+"""The real-time control loop: one process that owns the hardware and keeps the robot safe.
+
+Every period T (absolute deadlines, :class:`~server.control.timing.PeriodicTimer`)::
+
+    hw.read(t, dt)                      encoders -> sliders
+    source.step(t, dt)                  reference (hold, jog, trajectory, park move)
+    cycle.step(t, dt, sliders, ref)     FK, velocity, control law -> volts   (as runner.py)
+    supervisor.update(...); gate()      limits; 0 V the same cycle one breaks
+    hw.set_command(); hw.write(t, dt)   volts -> DAC
+    shm.publish(...)                    snapshot + history record
+    commands.drain(handle)              between cycles: Ack or Reject each
+
+``dt`` is the measured period; after an overrun the timer re-syncs (no catch-up burst) and
+the cycle runs as usual, safety checks included. The loop never waits on the front end: if
+no heartbeat arrives for ``heartbeat_timeout`` while the amplifiers are on, it parks the
+platform (a slow slider-space move to the parked pose, then amplifiers off).
+
+:meth:`ControlLoop.run_for` steps cycles on a fake clock (tests, deterministic);
+:meth:`ControlLoop.run` holds the wall-clock period; :func:`serve` is the process entry point
+(:class:`~server.control.client.LoopClient` starts it).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import signal
+import time
+import json
+from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+
+from server.control import commands as C
+from server.control.cycle import ControlCycle
+from server.control.limits import Limits
+from server.control.reference_guard import JogLimiter, pose_code_function
+from server.control.references import (HoldSource, JogSource, PlannedTrajectory, PlaybackSource, ReferenceSource,
+                                       SliderGoal, SliderMove)
+from server.control.registry import available_controllers, create_controller, normalize_name
+from server.control.safety import OUTPUT_STATES, SafetyEvent, SafetyState, Supervisor
+from server.control.shm import SharedState
+from server.control.timing import Histogram, PeriodicTimer, percentile_of
+from server.control.trajectories import JointTrajectory, plan
+from server.errors import HardwareError, Prs3Error
+from server.io.hardware import HardwareInterface, Lifecycle, Status
+from server.io.homing import HardStopHoming, HomingStatus, home_at_known_pose, parked_sliders
+from server.model.robot import Robot
+
+__all__ = ["ControlLoop", "LoopOptions", "STAGES", "StatusQuery", "TimingStats", "serve"]
+
+log = logging.getLogger("prs3.loop")
+S = SafetyState
+STAGES = ("read", "estimate", "control", "safety", "write", "publish", "commands", "total")
+"""Stages whose compute time the loop measures [µs]."""
+
+
+@dataclass(frozen=True)
+class LoopOptions:
+    """Settings of a control loop (picklable: the spawned process gets them).
+
+    Attributes:
+        name: shared-state name (the command socket follows from it).
+        robot_file: robot TOML (None: the default robot).
+        model_file: identified model (None: the nominal one).
+        controller: law in charge at start (registry name).
+        gains: its initial gains.
+        controller_files: extra controller files (plug-ins).
+        period: control period [s] (None: the robot's control.period).
+        heartbeat_timeout: park when the front end is silent this long [s] (inf: never).
+        park_speed, park_accel: slider speed [m/s] and acceleration [m/s²] of the park move.
+        park_clearance: park goal above the lower stroke end [m].
+        park_then: after the park move, ``"disable"`` (amplifiers off, idle) or ``"hold"`` (ready).
+        trajectory_start_tolerance: a trajectory must start this close to the reference [m].
+        stop_tolerance: how far past a stroke end a slider resting on its stop may read [m].
+        sim_seed, sim_start: virtual robot seed and power-up slider heights [m] (None: parked).
+        sim_options: more VirtualRobot options.
+        capacity: history records in shared memory.
+        realtime: ask for SCHED_FIFO, affinity, mlock, GC off (:func:`configure_realtime`).
+        cpu, priority: of the real-time settings.
+        replace_stale: take over a shared block left by a crashed loop.
+    """
+
+    name: str = "prs3_state"
+    robot_file: str | None = None
+    model_file: str | None = None
+    controller: str = "pd-g"
+    gains: dict[str, Any] = field(default_factory=dict)
+    controller_files: tuple[str, ...] = ()
+    period: float | None = None
+    heartbeat_timeout: float = 1.0
+    park_speed: float = 0.01
+    park_accel: float = 0.05
+    park_clearance: float = 0.002
+    park_then: Literal["disable", "hold"] = "disable"
+    trajectory_start_tolerance: float = 0.002
+    stop_tolerance: float = 2e-4
+    sim_seed: int = 0
+    sim_start: tuple[float, float, float] | None = None
+    sim_options: dict[str, Any] = field(default_factory=dict)
+    capacity: int = 1 << 15
+    realtime: bool = True
+    cpu: int | None = None
+    priority: int = 80
+    replace_stale: bool = True
+
+
+class TimingStats:
+    """Histograms of period jitter and per-stage compute time, and their summary."""
+
+    def __init__(self) -> None:
+        self.jitter = Histogram()
+        self.stages = {s: Histogram() for s in STAGES}
+        self.overruns = 0
+        self.cycles = 0
+
+    def summary(self) -> dict[str, float]:
+        """jitter_p50/p99/max_us, late_over_2ms, overruns, cycles and <stage>_p50/p99/max_us."""
+        j = self.jitter
+        out = {"cycles": float(self.cycles), "overruns": float(self.overruns),
+               "jitter_p50_us": j.percentile(50), "jitter_p99_us": j.percentile(99), "jitter_max_us": j.max_us,
+               "late_over_2ms": float(j.counts[2001:].sum())}
+        for name, h in self.stages.items():
+            out[f"{name}_p50_us"] = percentile_of(h.counts, 50)
+            out[f"{name}_p99_us"] = percentile_of(h.counts, 99)
+            out[f"{name}_max_us"] = h.max_us
+        return out
+
+
+class ControlLoop:
+    """Hardware + control cycle + supervisor + reference source + shared state + commands.
+
+    Args:
+        robot: the robot model (kinematics and, by default, the nominal dynamics).
+        hardware: an unconfigured or configured backend (configured by :meth:`start`).
+        options: loop settings.
+        shm: shared state to publish into (None: nothing published).
+        commands: a :class:`CommandChannel` or :class:`~server.control._link.CommandServer`
+            (None: only :meth:`handle` feeds commands).
+        model: dynamic model of the laws (None: ``robot.dynamics``).
+    """
+
+    def __init__(self, robot: Robot, hardware: HardwareInterface, options: LoopOptions | None = None, *,
+                 shm: SharedState | None = None, commands: Any = None, model: Any = None) -> None:
+        self.options = o = options or LoopOptions()
+        self.robot, self.hw, self.shm, self.commands = robot, hardware, shm, commands
+        params = robot.params
+        self.period = float(o.period or params.control.period)
+        self.model = model if model is not None else robot.dynamics
+        lim = Limits.from_params(params)
+        lo, hi = lim.hard_stroke
+        # A slider resting on its stop reads a little past it (stop compliance, stiction): the
+        # hard-stroke bound allows stop_tolerance, else a parked robot would e-stop itself.
+        self.limits = replace(lim, hard_stroke=(lo - o.stop_tolerance, hi + o.stop_tolerance))
+        self.supervisor = Supervisor(self.limits, on_event=self._on_event)
+        self.registry = available_controllers(o.controller_files)
+        self.controller_names = list(self.registry)
+        controller = create_controller(o.controller, self.model, params, o.gains, files=o.controller_files)
+        self.cycle = ControlCycle(robot, controller)
+        self._code = pose_code_function(params)
+        self.source: ReferenceSource = HoldSource(parked_sliders(params))
+        self.homing: HardStopHoming | None = None
+        self.timing = TimingStats()
+        self.t = 0.0
+        self._last_beat_t = 0.0
+        self._beats_seen = 0
+        self._zeros = np.zeros(3)
+        self._nan3 = (math.nan, math.nan, math.nan)
+        self._volts = np.zeros(3)
+        self._forces = np.zeros(3)
+        self._speeds = np.zeros(3)
+        self._pose: tuple[float, float, float] = self._nan3
+        self._ref = self._nan3
+        self._stop = False
+        self._last_overrun_log = -math.inf
+        self._overruns_unlogged = 0
+        low = params.geometry.stroke[0]
+        self.park_goal = (low + o.park_clearance,) * 3
+        self.log_events: list[SafetyEvent] = []
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def start(self) -> None:
+        """Configure the hardware (0 V, amplifiers off) and take the first reading."""
+        if self.hw.state is Lifecycle.UNCONFIGURED:
+            self.hw.configure()
+        self.hw.read(0.0, self.period)
+
+    def warm_up(self) -> None:
+        """Run every registered law once at the home pose, so that no compilation (numba) or
+        first-call cost lands inside a real-time period later."""
+        from server.control.controller import JointReference
+
+        home = np.asarray(self.robot.home.sliders)
+        cycle = ControlCycle(self.robot, self.cycle.controller)
+        cycle.reset(home)
+        ref = JointReference.hold(home)
+        for cls in self.registry.values():
+            try:
+                law = create_controller(cls, self.model, self.robot.params)
+            except Prs3Error:  # a plug-in that cannot be built with defaults: built on demand
+                continue
+            cycle.controller = law
+            law.reset()
+            cycle.step(0.0, self.period, home, ref)
+        self._code(*self.robot.params.workspace.heave_range[:1], 0.0, 0.0)
+
+    def shutdown(self) -> None:
+        """0 V, amplifiers off, devices released."""
+        self.hw.shutdown()
+
+    def request_stop(self, *_: Any) -> None:
+        """Make :meth:`run` return after the current cycle (signal-handler safe)."""
+        self._stop = True
+
+    @property
+    def controller_id(self) -> int:
+        return self.controller_names.index(self.cycle.controller.name) if self.cycle.controller.name in \
+            self.controller_names else -1
+
+    # -- running -----------------------------------------------------------------------------
+    def run_for(self, cycles: int, *, dt: float | None = None) -> None:
+        """Step ``cycles`` periods on a fake clock (t advances by ``dt``, default T): no waiting."""
+        T = self.period if dt is None else float(dt)
+        for _ in range(int(cycles)):
+            self.t += T
+            self.step(self.t, T)
+
+    def run(self, *, seconds: float = math.inf) -> TimingStats:
+        """Hold the period on the wall clock until :meth:`request_stop` (or ``seconds`` pass)."""
+        timer = PeriodicTimer(self.period)
+        t0 = timer.start() - self.t
+        end = self.t + seconds
+        while not self._stop and self.t < end:
+            w = timer.wait()
+            self.t = w.now - t0
+            self.step(self.t, w.dt, late=w.lateness, overrun=w.overrun)
+        return self.timing
+
+    def step(self, t: float, dt: float, *, late: float = 0.0, overrun: bool = False) -> None:
+        """One period: read, estimate, reference, law, safety, write, publish, commands."""
+        clock = time.perf_counter_ns
+        stages = self.timing.stages
+        hw, sup = self.hw, self.supervisor
+        c0 = clock()
+        read_ok = hw.read(t, dt) is Status.OK
+        if not read_ok:
+            self._hardware_failed(t, hw.last_error or "read failed")
+        c1 = clock()
+        sliders = hw.positions
+        state = sup.state
+        volts, reference, pose_code = self._zeros, None, None
+        failure = ""
+        est_ns = law_ns = 0
+        if state is S.HOMING and self.homing is not None and read_ok:
+            volts = self._homing_step(t, dt)
+        elif read_ok and sup.homed:
+            try:
+                if state in OUTPUT_STATES:
+                    ref = self.source.step(t, dt)
+                    res = self.cycle.step(t, dt, sliders.copy(), ref)
+                    est_ns, law_ns = res.estimate_ns, res.control_ns
+                    volts, js = res.output.volts, res.state
+                    self._forces = res.output.forces
+                    reference = ref.position
+                    self._ref = ref.position
+                else:
+                    t_e = clock()
+                    js, _ = self.cycle.estimate(dt, sliders.copy())
+                    est_ns = clock() - t_e
+                    self._forces = self._zeros
+                self._speeds = js.velocity
+                p = js.pose
+                if p is not None:
+                    self._pose = (p.heave, p.roll, p.pitch)
+                    pose_code = self._code(p.heave, p.roll, p.pitch)
+            except Exception as exc:  # FK on a glitched reading, a plug-in law's bug: fault, never crash
+                failure = f"{type(exc).__name__}: {exc}"
+                volts = self._zeros
+        c2 = clock()
+        self._volts = volts
+        violation = sup.update(t, dt, sliders, self._speeds, volts, count_step=hw.max_count_step,
+                               reference=reference, pose_code=pose_code)
+        if failure and violation is None:
+            sup.fault("estimation", f"state estimation or control law failed: {failure}", t=t)
+        out = sup.gate(volts)
+        hw.set_command(out)
+        if state is not sup.state and self.homing is not None and sup.state is not S.HOMING:
+            self.homing.abort(f"left homing for {sup.state.value}")
+            self.homing = None
+        c3 = clock()
+        if hw.write(t, dt) is Status.ERROR:
+            self._hardware_failed(t, hw.last_error or "write failed")
+        elif read_ok:
+            sup.release("hardware")
+        self._follow(t)
+        c4 = clock()
+        self._source_progress(t)
+        self._publish(t, dt, late, out, overrun)
+        c5 = clock()
+        self._heartbeat_check(t)
+        if self.commands is not None:
+            self.commands.drain(self.handle, **({"prevalidated": (C.SetGains,)}
+                                                if hasattr(self.commands, "path") else {}))
+        c6 = clock()
+        tm = self.timing
+        tm.cycles += 1
+        tm.jitter.add(late * 1e6)
+        if overrun:
+            self._overrun(t, late)
+        stages["read"].add((c1 - c0) * 1e-3)
+        stages["estimate"].add(est_ns * 1e-3)
+        stages["control"].add(law_ns * 1e-3)
+        stages["safety"].add((c3 - c2) * 1e-3)
+        stages["write"].add((c4 - c3) * 1e-3)
+        stages["publish"].add((c5 - c4) * 1e-3)
+        stages["commands"].add((c6 - c5) * 1e-3)
+        stages["total"].add((c6 - c0) * 1e-3)
+        self._compute = (c5 - c0) * 1e-9
+
+    # -- per-cycle helpers -------------------------------------------------------------------
+    def _homing_step(self, t: float, dt: float) -> np.ndarray:
+        homing = self.homing
+        status = homing.step(t, dt)
+        self._speeds = np.array(homing.speeds)
+        volts = self.hw.command
+        if status is HomingStatus.DONE:
+            self.homing = None
+            self.supervisor.set_homed(True)
+            self.cycle.reset(self.hw.positions.copy())
+            self.supervisor.request(S.IDLE, t=t, reason="homed at the hard stops")
+        elif status is HomingStatus.FAILED:
+            self.homing = None
+            self.supervisor.fault("homing", homing.reason, t=t)
+        return volts
+
+    def _hardware_failed(self, t: float, message: str) -> None:
+        sup = self.supervisor
+        sup.hold("hardware", message)
+        if sup.state is not S.FAULT and sup.state is not S.ESTOP:
+            sup.fault("hardware", message, t=t)
+
+    def _follow(self, t: float) -> None:
+        """Make the amplifiers follow the supervisor (off at once when it says so)."""
+        hw, want = self.hw, self.supervisor.amplifiers_enabled
+        try:
+            if want and hw.state is Lifecycle.INACTIVE:
+                hw.activate()
+            elif not want and hw.state is Lifecycle.ACTIVE:
+                hw.deactivate()
+        except HardwareError as exc:
+            self._hardware_failed(t, str(exc))
+            hw.handle_error()
+
+    def _source_progress(self, t: float) -> None:
+        sup, src = self.supervisor, self.source
+        if sup.state is S.RUNNING and src.done:
+            self._hold_here(t, f"{src.name} finished")
+            sup.request(S.READY, t=t, reason=f"{src.name} finished")
+        elif sup.state is S.PARKING and src.done:
+            if self.options.park_then == "disable":
+                sup.request(S.IDLE, t=t, reason="parked")
+                self._follow(t)
+            else:
+                self._hold_here(t, "parked")
+                sup.request(S.READY, t=t, reason="parked, holding")
+
+    def _hold_here(self, t: float, why: str) -> None:
+        ref = self._ref if math.isfinite(self._ref[0]) else tuple(self.hw.positions)
+        self.source = HoldSource(ref, self._pose)
+
+    def _heartbeat_check(self, t: float) -> None:
+        if self.shm is not None:
+            count = self.shm._hb["count"][0]
+            if count != self._beats_seen:
+                self._beats_seen = count
+                self._last_beat_t = t
+        if (t - self._last_beat_t > self.options.heartbeat_timeout
+                and self.supervisor.state in (S.READY, S.RUNNING)):
+            log.warning("front end silent for %.3g s (> heartbeat_timeout %.3g s): parking",
+                        t - self._last_beat_t, self.options.heartbeat_timeout)
+            self._park(t, "front end heartbeat lost")
+
+    def beat(self) -> None:
+        """Count a sign of life of the front end now (tests; the Heartbeat command)."""
+        self._last_beat_t = self.t
+
+    def _publish(self, t: float, dt: float, late: float, volts: np.ndarray, overrun: bool) -> None:
+        shm = self.shm
+        if shm is None:
+            return
+        sat = self.cycle.last.output.saturated if self.cycle.last is not None else (False, False, False)
+        flags = (1 if sat[0] else 0) | (2 if sat[1] else 0) | (4 if sat[2] else 0) | (128 if overrun else 0)
+        shm.publish(t=t, period=dt, compute=getattr(self, "_compute", 0.0), late=late, slider_ref=self._ref,
+                    pose_ref=self.source.pose, sliders=self.hw.positions, slider_vel=self._speeds, pose=self._pose,
+                    forces=self._forces, volts=volts, overruns=self.timing.overruns, controller=self.controller_id,
+                    state=self.supervisor.state.code, flags=flags)
+
+    def _overrun(self, t: float, late: float) -> None:
+        self.timing.overruns += 1
+        self._overruns_unlogged += 1
+        if t - self._last_overrun_log >= 1.0:  # log every overrun, at most one line a second
+            log.warning("overrun: woken %.3f ms late at t = %.3f s (%d overrun(s) since the last line, "
+                        "%d in all); deadline re-synchronised", late * 1e3, t, self._overruns_unlogged,
+                        self.timing.overruns)
+            self._last_overrun_log = t
+            self._overruns_unlogged = 0
+
+    def _on_event(self, event: SafetyEvent) -> None:
+        level = logging.WARNING if event.kind in ("violation",) or event.target in (S.FAULT, S.ESTOP) else logging.INFO
+        log.log(level, "safety %s: %s -> %s: %s", event.kind, event.source.value, event.target.value, event.message)
+
+    # -- commands ------------------------------------------------------------------------------
+    def handle(self, command: C.Command) -> C.Reply | str | None:
+        """Carry out one command between cycles: None/Ack (accepted) or the reason of a rejection."""
+        self._last_beat_t = self.t  # any command is a sign of life
+        method = getattr(self, f"_on_{command.kind}", None)
+        if method is None:
+            return f"unknown command kind {command.kind!r}"
+        try:
+            return method(command)
+        except Prs3Error as exc:
+            return str(exc)
+
+    def submit(self, command: C.Command) -> C.Reply:
+        """Handle ``command`` now and answer it like the queue would (in-process use, tests)."""
+        checked = command if isinstance(command, C.SetGains) else C.check(command)
+        if isinstance(checked, C.Reject):
+            return checked
+        answer = self.handle(checked)
+        if answer is None:
+            return C.Ack(command.id, command.kind)
+        if isinstance(answer, str):
+            return C.Reject(command.id, command.kind, answer)
+        return answer
+
+    def _state_is(self, *states: SafetyState, action: str) -> str:
+        state = self.supervisor.state
+        if state in states:
+            return ""
+        return f"{action} needs state {' or '.join(s.value for s in states)}, state is {state.value}"
+
+    def _on_heartbeat(self, cmd: C.Heartbeat) -> None:
+        return None
+
+    def _on_status(self, cmd: StatusQuery) -> C.Ack:
+        return C.Ack(cmd.id, cmd.kind, json.dumps(self.status()))
+
+    def status(self) -> dict[str, Any]:
+        """State, cause, controller, gains and the timing summary (JSON-able)."""
+        ctl = self.cycle.controller
+        return {"state": self.supervisor.state.value, "cause": self.supervisor.cause, "homed": self.supervisor.homed,
+                "controller": ctl.name, "gains": {k: v.tolist() for k, v in ctl.gains.items()},
+                "source": self.source.name, "hardware": self.hw.state.value, "hardware_error": self.hw.last_error,
+                "period": self.period, "t": self.t,
+                "timing": {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                           for k, v in self.timing.summary().items()}}
+
+    def _on_estop(self, cmd: C.EStop) -> None:
+        self.supervisor.estop(cmd.cause, f"e-stop by {cmd.cause}", t=self.t)
+        self.hw.set_command(self._zeros)
+        self._follow(self.t)  # amplifiers off now, not next cycle
+        if self.homing is not None:
+            self.homing.abort("e-stop")
+            self.homing = None
+        return None
+
+    def _on_reset(self, cmd: C.Reset) -> str | None:
+        hw, sup = self.hw, self.supervisor
+        if sup.state not in (S.FAULT, S.ESTOP):
+            return f"reset only leaves fault or estop, state is {sup.state.value}"
+        if hw.state is Lifecycle.FINALIZED:
+            return "the hardware could not be made safe after its failure and is finalized: restart the loop"
+        if hw.state is Lifecycle.UNCONFIGURED:
+            try:
+                hw.configure()
+            except HardwareError as exc:
+                return f"hardware still failing: {exc}"
+            sup.release("hardware")
+        if hw.read(self.t, self.period) is Status.OK:
+            sup.release("hardware")
+        decision = sup.reset(t=self.t)
+        return None if decision else decision.reason
+
+    def _on_home(self, cmd: C.Home) -> str | None:
+        why = self._state_is(S.IDLE, action="homing")
+        if why:
+            return why
+        if cmd.method == "known_pose":
+            sliders = cmd.sliders if cmd.sliders is not None else parked_sliders(self.robot.params)
+            home_at_known_pose(self.hw, sliders)
+            self.supervisor.set_homed(True)
+            self.cycle.reset(self.hw.positions.copy())
+            return None
+        decision = self.supervisor.request(S.HOMING, t=self.t, reason="hard-stop homing")
+        if not decision:
+            return decision.reason
+        self.homing = HardStopHoming(self.hw, self.robot.params)
+        self._follow(self.t)
+        return None
+
+    def _on_enable(self, cmd: C.Enable) -> str | None:
+        why = self._state_is(S.IDLE, action="enable")
+        if why:
+            return why
+        decision = self.supervisor.request(S.READY, t=self.t, reason="enabled")
+        if not decision:
+            return decision.reason
+        here = self.hw.positions.copy()
+        self.cycle.reset(here)
+        self._ref = tuple(here)
+        self.source = HoldSource(here, self._pose)
+        self._follow(self.t)
+        return None
+
+    def _on_disable(self, cmd: C.Disable) -> str | None:
+        why = self._state_is(S.READY, action="disable")
+        if why:
+            return why
+        decision = self.supervisor.request(S.IDLE, t=self.t, reason="disabled")
+        self._follow(self.t)
+        return None if decision else decision.reason
+
+    def _on_stop(self, cmd: C.Stop) -> str | None:
+        why = self._state_is(S.RUNNING, action="stop")
+        if why:
+            return why
+        self._hold_here(self.t, "stopped")
+        self.supervisor.request(S.READY, t=self.t, reason="stopped by the operator")
+        return None
+
+    def _on_park(self, cmd: C.Park) -> str | None:
+        why = self._state_is(S.READY, S.RUNNING, action="park")
+        return why or self._park(self.t, "park requested")
+
+    def _park(self, t: float, why: str) -> str | None:
+        start = self._ref if math.isfinite(self._ref[0]) else tuple(self.hw.positions)
+        decision = self.supervisor.request(S.PARKING, t=t, reason=why)
+        if not decision:
+            return decision.reason
+        o = self.options
+        self.source = SliderMove(start, self.park_goal, t, max_speed=o.park_speed, max_accel=o.park_accel)
+        return None
+
+    def _on_controller(self, cmd: C.SelectController) -> str | None:
+        why = self._state_is(S.IDLE, S.READY, S.RUNNING, action="a controller switch")
+        if why:
+            return why
+        key = normalize_name(cmd.name)
+        if key not in self.registry:
+            return f"unknown controller {cmd.name!r} (valid: {', '.join(self.controller_names)})"
+        new = create_controller(self.registry[key], self.model, self.robot.params)
+        if self.supervisor.state is S.IDLE:
+            self.cycle.controller = new
+            return None
+        ref = self.source.step(self.t, 0.0) if not isinstance(self.source, PlaybackSource) else \
+            self.source.trajectory.at(self.source._k)
+        self.cycle.switch(new, ref, self.t)
+        return C.Ack(cmd.id, cmd.kind, f"switched to {new.title or new.name} bumplessly")
+
+    def _on_gains(self, cmd: C.SetGains) -> str | None:
+        gains = dict(cmd.gains) if isinstance(cmd.gains, tuple) else cmd.gains
+        self.cycle.controller.set_gains(gains)  # InvalidGain names gain, unit and bound
+        return None
+
+    def _on_jog(self, cmd: C.Jog) -> str | None:
+        sup = self.supervisor
+        if sup.state is S.RUNNING and isinstance(self.source, JogSource):
+            self.source.request(cmd.rates, self.t)
+            return None
+        why = self._state_is(S.READY, action="jog")
+        if why:
+            return why
+        if not math.isfinite(self._pose[0]) or self._code(*self._pose) != 0:
+            return f"jog needs the platform inside the workspace; pose is {self._pose} (heave m, roll, pitch rad)"
+        ref = np.asarray(self._ref)
+        fk = self.robot.forward_kinematics(ref)
+        source = JogSource(self.robot, JogLimiter(self.robot.params), (fk.heave, fk.roll, fk.pitch))
+        source.request(cmd.rates, self.t)
+        decision = sup.request(S.RUNNING, t=self.t, reason="jog")
+        if not decision:
+            return decision.reason
+        self.source = source
+        return None
+
+    def _on_trajectory(self, cmd: C.RunTrajectory) -> str | None:
+        why = self._state_is(S.READY, action="a trajectory")
+        if why:
+            return why
+        traj = cmd.trajectory
+        if isinstance(traj, SliderGoal):
+            return self._slider_goal(traj, cmd.description)
+        joint = traj.joint if isinstance(traj, PlannedTrajectory) else traj if isinstance(traj, JointTrajectory) \
+            else plan(self.robot, traj, period=self.period)  # TrajectoryError names time, pose and limit
+        why = self._check_joint(joint)
+        if why:
+            return why
+        decision = self.supervisor.request(S.RUNNING, t=self.t, reason=f"trajectory {cmd.description}".strip())
+        if not decision:
+            return decision.reason
+        self.source = PlaybackSource(joint, self.t)
+        return None
+
+    def _slider_goal(self, goal: SliderGoal, description: str) -> str | None:
+        lo, hi = self.limits.soft_stroke
+        g = np.asarray(goal.goal, dtype=np.float64)
+        if g.shape != (3,) or not np.all((g >= lo) & (g <= hi)):
+            return f"slider goal {goal.goal} m must be 3 heights inside the soft stroke [{lo:g}, {hi:g}] m"
+        if not (goal.max_speed <= self.limits.max_slider_speed and goal.max_speed > 0 and goal.max_accel > 0):
+            return (f"slider move max_speed {goal.max_speed:g} m/s must be in (0, {self.limits.max_slider_speed:.4g}] "
+                    f"and max_accel {goal.max_accel:g} m/s^2 > 0")
+        decision = self.supervisor.request(S.RUNNING, t=self.t, reason=f"slider move {description}".strip())
+        if not decision:
+            return decision.reason
+        self.source = SliderMove(self._ref, g, self.t, max_speed=goal.max_speed, max_accel=goal.max_accel,
+                                 min_duration=goal.duration)
+        return None
+
+    def _check_joint(self, joint: JointTrajectory) -> str:
+        """A planned trajectory the loop may play: its grid, its numbers, its start."""
+        if abs(joint.period - self.period) > 1e-12:
+            return f"trajectory planned at period {joint.period:g} s; the loop runs at {self.period:g} s"
+        q = joint.position
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(joint.velocity))):
+            return "trajectory has non-finite slider references"
+        lo, hi = self.limits.soft_stroke
+        if q.min() < lo or q.max() > hi:
+            return f"trajectory leaves the soft stroke [{lo:g}, {hi:g}] m (slider references {q.min():.4g}..{q.max():.4g} m)"
+        vmax = float(np.abs(joint.velocity).max())
+        if vmax > self.limits.max_slider_speed:
+            return f"trajectory slider speed {vmax:.4g} m/s exceeds {self.limits.max_slider_speed:.4g} m/s"
+        gap = float(np.abs(q[0] - np.asarray(self._ref)).max())
+        tol = self.options.trajectory_start_tolerance
+        if not gap <= tol:
+            return (f"trajectory starts {gap * 1e3:.3g} mm from the current reference (tolerance {tol * 1e3:g} mm): "
+                    f"start it at the current pose")
+        return ""
+
+
+@dataclass(frozen=True, kw_only=True)
+class StatusQuery(C.Command):
+    """Ask for :meth:`ControlLoop.status`; the Ack's message holds it as JSON."""
+
+    kind: ClassVar[str] = "status"
+
+
+def _build(options: LoopOptions) -> tuple[Robot, HardwareInterface, Any]:
+    from server.io.homing import parked_sliders as parked
+    from server.model import load_robot
+
+    robot = load_robot(options.robot_file)
+    model = None
+    if options.model_file:
+        from server.model.model_file import load_model
+
+        model = load_model(options.model_file, robot.params).dynamic_model(robot.params)
+    if robot.params.hardware.backend == "comedi":
+        from server.io.comedi import ComediHardware
+
+        hw: HardwareInterface = ComediHardware(robot.params)
+    else:
+        from server.io.sim import SimHardware
+
+        start = options.sim_start if options.sim_start is not None else parked(robot.params)
+        hw = SimHardware(robot.params, seed=options.sim_seed, start=start, **options.sim_options)
+    return robot, hw, model
+
+
+def serve(options: LoopOptions, *, ready: Any = None) -> int:
+    """Process entry point: build, apply the real-time settings, run until SIGTERM/SIGINT.
+
+    Args:
+        options: the loop's settings.
+        ready: an event set once the shared state and the command socket exist.
+    """
+    from server.control._link import CommandServer
+    from server.control.realtime import configure_realtime
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    robot, hw, model = _build(options)
+    shm = SharedState.create(options.name, capacity=options.capacity, replace=options.replace_stale)
+    server = CommandServer(options.name)
+    loop = ControlLoop(robot, hw, options, shm=shm, commands=server, model=model)
+    signal.signal(signal.SIGTERM, loop.request_stop)
+    signal.signal(signal.SIGINT, loop.request_stop)
+    try:
+        loop.start()
+        loop.warm_up()
+        loop.step(0.0, loop.period)  # warm every path once before the deadlines start
+        loop.timing = TimingStats()
+        if options.realtime:
+            report = configure_realtime(priority=options.priority, cpu=options.cpu)
+            if not report.fifo:
+                log.warning("real-time scheduling refused: the period will jitter more (%s)", "; ".join(report.notes))
+        log.info("control loop %r running at %g Hz (pid %d)", options.name, 1.0 / loop.period, os.getpid())
+        if ready is not None:
+            ready.set()
+        loop.run()
+        log.info("control loop %r stopping: %s", options.name, loop.timing.summary())
+    finally:
+        loop.shutdown()
+        server.close()
+        shm.close()
+    return 0
