@@ -297,6 +297,8 @@ class ControlLoop:
         self._follow(t)
         c4 = clock()
         self._source_progress(t)
+        if overrun:
+            self._overrun(t, late)
         self._publish(t, dt, late, out, overrun)
         c5 = clock()
         self._heartbeat_check(t)
@@ -307,8 +309,6 @@ class ControlLoop:
         tm = self.timing
         tm.cycles += 1
         tm.jitter.add(late * 1e6)
-        if overrun:
-            self._overrun(t, late)
         stages["read"].add((c1 - c0) * 1e-3)
         stages["estimate"].add(est_ns * 1e-3)
         stages["control"].add(law_ns * 1e-3)

@@ -1,0 +1,276 @@
+"""The control loop stepped in-process on a fake clock (server.control.loop, references)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+
+import numpy as np
+import pytest
+
+from server.control import commands as C
+from server.control.client import _unchecked
+from server.control.loop import ControlLoop, LoopOptions
+from server.control.references import SliderGoal, SliderMove
+from server.control.safety import SafetyState as S
+from server.control.shm import SharedState
+from server.control.trajectories import PointToPoint
+from server.io.hardware import Lifecycle
+from server.io.homing import parked_sliders
+from server.io.sim import SimHardware
+from server.model import load_robot
+
+ROBOT = load_robot()
+HOME = tuple(ROBOT.home.sliders)
+
+
+def make_loop(**options) -> ControlLoop:
+    hw = SimHardware(ROBOT.params, seed=3, start=parked_sliders(ROBOT.params))
+    opts = {"heartbeat_timeout": math.inf, **options}
+    loop = ControlLoop(ROBOT, hw, LoopOptions(**opts))
+    loop.start()
+    loop.run_for(30)  # the plant settles on its stops
+    return loop
+
+
+def ok(reply: C.Reply) -> C.Reply:
+    assert reply.accepted, reply
+    return reply
+
+
+def ready_at_home(**options) -> ControlLoop:
+    loop = make_loop(**options)
+    ok(loop.submit(C.Home(method="known_pose", confirmed=True)))
+    ok(loop.submit(C.Enable()))
+    ok(loop.submit(C.RunTrajectory(trajectory=SliderGoal(HOME, 0.5, 0.1, 0.5))))
+    loop.run_for(3000)
+    assert loop.supervisor.state is S.READY, loop.supervisor.cause
+    return loop
+
+
+@pytest.fixture(scope="module")
+def at_home() -> ControlLoop:
+    return ready_at_home()
+
+
+def test_unhomed_robot_cannot_be_enabled():
+    """Enable before homing is rejected with the reason; no controller runs."""
+    loop = make_loop()
+    reply = loop.submit(C.Enable())
+    assert not reply.accepted and "home first" in reply.reason
+    assert loop.hw.state is Lifecycle.INACTIVE and not loop.hw.amplifiers_enabled
+
+
+def test_slider_move_then_trajectory_tracks_it():
+    """From the parked pose: slider move to home, then a planned move ends within 0.5 mm of its goal (PID)."""
+    loop = ready_at_home(controller="pid")
+    assert abs(loop._pose[0] - ROBOT.params.geometry.home_heave) < 1e-3
+    goal = (0.47, 0.05, -0.03)
+    ok(loop.submit(C.RunTrajectory(trajectory=PointToPoint((0.45, 0.0, 0.0), goal, 1.0))))
+    assert loop.supervisor.state is S.RUNNING
+    loop.run_for(1500)
+    assert loop.supervisor.state is S.READY
+    target = ROBOT.inverse_kinematics(*goal).sliders
+    assert np.abs(loop.hw.positions - target).max() < 5e-4
+
+
+def test_trajectory_outside_workspace_is_rejected_with_trajectory_error(at_home):
+    """A trajectory leaving the workspace is rejected with the TrajectoryError message (time, limit)."""
+    reply = at_home.submit(C.RunTrajectory(trajectory=PointToPoint((0.45, 0.0, 0.0), (0.60, 0.0, 0.0), 1.0)))
+    assert not reply.accepted and "leaves the workspace at t =" in reply.reason and "heave_range" in reply.reason
+    assert at_home.supervisor.state is S.READY
+
+
+def test_trajectory_far_from_the_reference_is_rejected(at_home):
+    """A trajectory that starts away from the current reference is refused (no step in the reference)."""
+    reply = at_home.submit(C.RunTrajectory(trajectory=PointToPoint((0.40, 0.0, 0.0), (0.45, 0.0, 0.0), 1.0)))
+    assert not reply.accepted and "mm from the current reference" in reply.reason
+
+
+def test_nan_gain_is_rejected_with_gain_unit_and_bound(at_home):
+    """A NaN gain reaching the loop is rejected with the InvalidGain message; the gains stay."""
+    before = at_home.cycle.controller.gains["kp"].copy()
+    reply = at_home.submit(_unchecked(C.SetGains, gains=(("kp", (math.nan,) * 3),), id=7))
+    assert not reply.accepted and "'kp' [N/m]" in reply.reason and "finite" in reply.reason
+    reply = at_home.submit(C.SetGains.of({"kp": -5.0}))
+    assert not reply.accepted and "must be > 0 and <= 1e+08" in reply.reason
+    assert np.array_equal(at_home.cycle.controller.gains["kp"], before)
+    ok(at_home.submit(C.SetGains.of({"kp": float(before[0]) * 1.1})))
+
+
+def test_controller_switch_is_bumpless_and_refused_when_latched():
+    """A switch while ready hands over with the same force; in estop it is rejected with the state."""
+    loop = ready_at_home()
+    last = loop.cycle.last.output.forces.copy()
+    ok(loop.submit(C.SelectController(name="paden-panja")))
+    loop.run_for(1)
+    assert loop.cycle.controller.name == "paden-panja"
+    assert np.abs(loop.cycle.last.output.forces - last).max() < 2.0  # one period later, same state
+    loop.submit(C.EStop())
+    reply = loop.submit(C.SelectController(name="pid"))
+    assert not reply.accepted and "state is estop" in reply.reason
+
+
+def _into(state: S) -> ControlLoop:
+    loop = make_loop()
+    if state is S.IDLE:
+        return loop
+    if state is S.HOMING:
+        ok(loop.submit(C.Home(method="hard_stop")))
+        loop.run_for(20)
+        return loop
+    if state is S.FAULT:
+        loop.supervisor.fault("test", "a test fault")
+        loop.run_for(1)
+        return loop
+    loop = ready_at_home()
+    if state is S.RUNNING:
+        ok(loop.submit(C.Jog(rates=(0.005, 0.0, 0.0))))
+        loop.run_for(20)
+    elif state is S.PARKING:
+        ok(loop.submit(C.Park()))
+        loop.run_for(20)
+    return loop
+
+
+@pytest.mark.parametrize("state", [S.IDLE, S.HOMING, S.READY, S.RUNNING, S.PARKING, S.FAULT, S.ESTOP])
+def test_estop_from_every_state_latches_zero_volts_until_reset(state):
+    """E-stop from any state: 0 V and amplifiers off at once, latched through cycles, reset -> idle."""
+    loop = _into(S.IDLE if state is S.ESTOP else state)
+    assert loop.supervisor.state is (S.IDLE if state is S.ESTOP else state)
+    ok(loop.submit(C.EStop()))
+    if state is S.ESTOP:
+        ok(loop.submit(C.EStop(cause="again")))
+    assert loop.supervisor.state is S.ESTOP and not loop.hw.amplifiers_enabled
+    loop.run_for(50)
+    assert loop.supervisor.state is S.ESTOP and np.all(loop.hw.output == 0.0)
+    assert not loop.submit(C.Enable()).accepted
+    ok(loop.submit(C.Reset()))
+    assert loop.supervisor.state is S.IDLE
+
+
+def glitch(hw: SimHardware, jump: int) -> None:
+    """From the next read on, counter 2 reads ``jump`` counts off (a noisy line, a lost count)."""
+    read = hw._read_counts
+
+    def glitched(raw: list[int]) -> None:
+        read(raw)
+        raw[1] += jump
+
+    hw._read_counts = glitched
+
+
+def test_encoder_glitch_faults_with_zero_volts_in_the_same_period():
+    """A count jump no motion can make: fault and 0 V written in the very cycle that reads it."""
+    loop = ready_at_home()
+    assert np.any(loop.hw.output != 0.0)
+    glitch(loop.hw, 200_000)
+    loop.run_for(1)
+    assert loop.supervisor.state is S.FAULT and loop.supervisor.cause == "encoder_jump"
+    assert np.all(loop.hw.output == 0.0) and not loop.hw.amplifiers_enabled
+    assert not loop.supervisor.homed  # positions are doubtful: home again
+
+
+def test_nan_controller_output_faults_without_crashing():
+    """A law that returns NaN: fault (non_finite_output), 0 V, and the loop keeps cycling."""
+    loop = ready_at_home()
+    loop.cycle.controller.compute = lambda t, dt, state, ref: np.full(3, np.nan)
+    loop.run_for(5)
+    assert loop.supervisor.state is S.FAULT and loop.supervisor.cause == "non_finite_output"
+    assert np.all(loop.hw.output == 0.0)
+
+
+def test_law_raising_faults_without_crashing():
+    """A plug-in law that raises: fault naming the exception, 0 V, the loop goes on."""
+    loop = ready_at_home()
+
+    def broken(t, dt, state, ref):
+        raise ZeroDivisionError("plug-in bug")
+
+    loop.cycle.controller.compute = broken
+    loop.run_for(5)
+    assert loop.supervisor.state is S.FAULT and "plug-in bug" in loop.supervisor.events[-1].message
+    assert np.all(loop.hw.output == 0.0)
+
+
+@pytest.mark.parametrize("kind", ["read", "write"])
+def test_card_that_stops_answering_faults_and_the_loop_runs_on(kind):
+    """A dead card: fault (cause hardware), amplifiers off, cycles go on; reset refused while it is dead."""
+    loop = ready_at_home()
+    loop.hw.inject_fault(kind)
+    loop.run_for(10)
+    assert loop.supervisor.state is S.FAULT and loop.supervisor.cause == "hardware"
+    assert not loop.hw.amplifiers_enabled
+    cycles = loop.timing.cycles
+    loop.run_for(10)
+    assert loop.timing.cycles == cycles + 10
+    reply = loop.submit(C.Reset())
+    assert not reply.accepted
+
+
+def test_read_fault_cleared_then_reset_reconfigures():
+    """After a read fault clears, reset reconfigures the card and leaves for idle, homing needed again."""
+    loop = ready_at_home()
+    loop.hw.inject_fault("read")
+    loop.run_for(5)
+    loop.hw.inject_fault("none")
+    ok(loop.submit(C.Reset()))
+    assert loop.supervisor.state is S.IDLE and not loop.supervisor.homed
+    assert loop.hw.state is Lifecycle.INACTIVE
+
+
+def test_silent_front_end_parks_the_platform_after_the_timeout():
+    """No heartbeat for heartbeat_timeout: the loop parks (slider move down), then amplifiers off, idle."""
+    loop = ready_at_home()
+    loop.options = dataclasses.replace(loop.options, heartbeat_timeout=0.2, park_speed=0.05, park_accel=0.5)
+    loop.beat()
+    loop.run_for(150)
+    assert loop.supervisor.state is S.READY
+    loop.run_for(100)
+    assert loop.supervisor.state is S.PARKING and isinstance(loop.source, SliderMove)
+    loop.run_for(6000)
+    assert loop.supervisor.state is S.IDLE, loop.supervisor.cause
+    assert not loop.hw.amplifiers_enabled
+    assert np.all(loop.hw.positions < ROBOT.params.geometry.stroke[0] + 3e-3)
+
+
+def test_hard_stop_homing_through_a_command():
+    """Home(hard_stop): the sliders go down to their stops, the offsets are set, state back to idle."""
+    hw = SimHardware(ROBOT.params, seed=5, start=np.array(parked_sliders(ROBOT.params)) + 0.01)
+    loop = ControlLoop(ROBOT, hw, LoopOptions(heartbeat_timeout=math.inf))
+    loop.start()
+    ok(loop.submit(C.Home(method="hard_stop")))
+    assert loop.supervisor.state is S.HOMING
+    loop.run_for(4000)
+    assert loop.supervisor.state is S.IDLE and loop.supervisor.homed
+    assert np.abs(hw.positions - hw.plant.true_state.sliders).max() < 1e-4
+
+
+def test_jog_moves_the_pose_and_stops_by_itself():
+    """A jog raises the heave while repeated; without repeats it stops (dead-man) and returns to ready."""
+    loop = ready_at_home()
+    h0 = loop._pose[0]
+    for _ in range(5):
+        ok(loop.submit(C.Jog(rates=(0.01, 0.0, 0.0))))
+        loop.run_for(100)
+    assert loop.supervisor.state is S.RUNNING and loop._pose[0] > h0 + 2e-3
+    loop.run_for(1000)
+    assert loop.supervisor.state is S.READY
+
+
+def test_overrun_is_counted_flagged_and_checked():
+    """A 5 ms period: counted as an overrun, flagged in the record, and the safety checks still ran."""
+    name = f"prs3_test_loop_{os.getpid()}"
+    with SharedState.create(name, capacity=256, replace=True) as shm:
+        loop = ready_at_home()
+        loop.shm = shm
+        loop.t += 0.005
+        loop.step(loop.t, 0.005, late=0.004, overrun=True)
+        rec = shm.snapshot()
+        assert loop.timing.overruns == 1 and int(rec["overruns"]) == 1 and int(rec["flags"]) & 128
+        assert abs(float(rec["period"]) - 0.005) < 1e-12
+        glitch(loop.hw, 500_000)
+        loop.t += 0.005
+        loop.step(loop.t, 0.005, late=0.004, overrun=True)
+        assert loop.supervisor.state is S.FAULT and int(shm.snapshot()["state"]) == S.FAULT.code
