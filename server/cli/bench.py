@@ -14,6 +14,7 @@ __all__ = ["register"]
 BENCHMARKS: dict[str, str] = {
     "control": "one full control step per law (FK, velocities, model, law, volts)",
     "kinematics": "warm FK, single IK, batched IK throughput",
+    "loop": "control process jitter, overruns, compute and memory; bare timer loop alongside",
     "sim": "virtual robot x real time at 1 kHz, dynamics per-call costs, MuJoCo alongside",
 }
 

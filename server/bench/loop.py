@@ -1,0 +1,206 @@
+"""``prs3 bench loop``: period jitter, overruns, compute time and memory of the control process.
+
+In one run, each for ``seconds``:
+
+1. a bare timer loop (:class:`PeriodicTimer`, no work) in its own process under the same
+   real-time settings: what this machine gives any loop (VM stalls included);
+2. the control process on the sim backend at the robot's period, following sine
+   trajectories, with a quiet front end (heartbeat, a light history drain once a second);
+3. the same with a busy front end: snapshots read in a tight loop and the history recorded
+   to a run file at full rate.
+
+Jitter and compute come from the loop's own history records (``late``, ``compute``), so
+every period counts; the per-stage breakdown is the loop's cumulative histogram. The
+control process's resident memory is read from /proc at the start and the end.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from server.model import Robot
+
+__all__ = ["report", "run"]
+
+
+def _bare(seconds: float, period: float, out: Any) -> None:
+    from server.control.realtime import configure_realtime
+    from server.control.timing import PeriodicTimer
+
+    report = configure_realtime()
+    timer = PeriodicTimer(period)
+    timer.start()
+    n = int(seconds / period)
+    late = np.empty(n)
+    for k in range(n):
+        late[k] = timer.wait().lateness
+    out.put({**_jitter(late), "overruns": timer.overruns, "realtime": list(report.notes)})
+
+
+def _jitter(late: np.ndarray, prefix: str = "") -> dict[str, float]:
+    us = np.maximum(late, 0.0) * 1e6
+    if us.size == 0:
+        return {}
+    return {f"{prefix}jitter_p50_us": float(np.percentile(us, 50)), f"{prefix}jitter_p99_us": float(np.percentile(us, 99)),
+            f"{prefix}jitter_max_us": float(us.max()), f"{prefix}late_over_2ms": int(np.sum(us > 2000.0)),
+            f"{prefix}cycles": int(us.size)}
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return math.nan
+
+
+class _Phase:
+    """Drains the history (into a list of late/compute arrays) and keeps a trajectory running."""
+
+    def __init__(self, client: Any, trajectory: Any) -> None:
+        self.client, self.trajectory = client, trajectory
+        self.late: list[np.ndarray] = []
+        self.compute: list[np.ndarray] = []
+        self.overruns = [None, None]
+
+    def take(self, records: np.ndarray) -> None:
+        if len(records):
+            self.late.append(records["late"].copy())
+            self.compute.append(records["compute"].copy())
+            if self.overruns[0] is None:
+                self.overruns[0] = int(records["overruns"][0])
+            self.overruns[1] = int(records["overruns"][-1])
+
+    def keep_moving(self) -> None:
+        from server.control.safety import SafetyState
+
+        if self.client.safety_state() is SafetyState.READY:
+            self.client.run_trajectory(self.trajectory, "bench sine")
+
+    def figures(self, prefix: str) -> dict[str, float]:
+        late = np.concatenate(self.late) if self.late else np.zeros(0)
+        comp = np.concatenate(self.compute) * 1e6 if self.compute else np.zeros(0)
+        out = _jitter(late, prefix)
+        if comp.size:
+            out[f"{prefix}compute_p50_us"] = float(np.percentile(comp, 50))
+            out[f"{prefix}compute_p99_us"] = float(np.percentile(comp, 99))
+            out[f"{prefix}compute_max_us"] = float(comp.max())
+        out[f"{prefix}overruns"] = (self.overruns[1] or 0) - (self.overruns[0] or 0)
+        return out
+
+
+def _quiet(phase: _Phase, seconds: float) -> None:
+    reader = phase.client.reader("latest")
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        time.sleep(0.5)
+        phase.take(reader.drain())
+        phase.keep_moving()
+    phase.take(reader.drain())
+
+
+def _busy(phase: _Phase, seconds: float, path: Path) -> dict[str, int]:
+    client = phase.client
+    stop = threading.Event()
+    reads = [0]
+
+    def hammer() -> None:
+        while not stop.is_set():
+            client.snapshot()
+            reads[0] += 1
+
+    thread = threading.Thread(target=hammer, daemon=True)
+    with client.record(path, {"benchmark": "loop"}, poll_interval=0.001) as rec:
+        thread.start()
+        reader = client.reader("latest")
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            time.sleep(0.5)
+            phase.take(reader.drain())
+            phase.keep_moving()
+        phase.take(reader.drain())
+        stop.set()
+        thread.join()
+    return {"snapshot_reads": reads[0], "recorded_samples": rec.samples, "recorded_lost": rec.lost,
+            "recorded_gaps": rec.gaps}
+
+
+def run(robot: Robot, *, seconds: float = 60.0) -> dict[str, Any]:
+    """Bare timer loop, then the control process with a quiet and a busy front end."""
+    from server.control.client import LoopClient
+    from server.control.loop import LoopOptions
+    from server.control.trajectories import Sine
+
+    period = robot.params.control.period
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    bare = ctx.Process(target=_bare, args=(seconds, period, q))
+    bare.start()
+    bare_out = q.get()
+    bare.join()
+    out: dict[str, Any] = {"seconds": seconds, "period_s": period, "load_average_start": list(os.getloadavg())}
+    out.update({f"bare_{k}": v for k, v in bare_out.items() if k != "realtime"})
+    out["realtime"] = bare_out["realtime"]
+    client = LoopClient.start(LoopOptions(name=f"prs3_bench_{os.getpid()}", heartbeat_timeout=5.0), robot=robot)
+    try:
+        pid = client.state.owner_pid
+        client.home()
+        client.enable()
+        client.move_sliders(robot.home.sliders, duration=0.5, max_speed=0.1)
+        client.wait_state("ready", 20)
+        sine = Sine((robot.params.geometry.home_heave, 0.0, 0.0), "heave", 0.01, 0.5, cycles=5, fade=1.0)
+        out["rss_start_mb"] = _rss_mb(pid)
+        quiet = _Phase(client, sine)
+        _quiet(quiet, seconds)
+        with tempfile.TemporaryDirectory() as tmp:
+            busy = _Phase(client, sine)
+            out.update(_busy(busy, seconds, Path(tmp) / "bench.parquet"))
+        out["rss_end_mb"] = _rss_mb(pid)
+        out["rss_growth_mb"] = out["rss_end_mb"] - out["rss_start_mb"]
+        out.update(quiet.figures("quiet_"))
+        out.update(busy.figures("busy_"))
+        both = _Phase(client, sine)
+        both.late, both.compute = quiet.late + busy.late, quiet.compute + busy.compute
+        both.overruns = [quiet.overruns[0], busy.overruns[1]]
+        out.update(both.figures(""))
+        status = client.status()
+        out["stages_us"] = {k: v for k, v in status["timing"].items() if k.split("_")[0] not in
+                            ("jitter", "late", "cycles", "overruns")}
+        out["final_state"] = status["state"]
+    finally:
+        client.stop()
+    out["load_average_end"] = list(os.getloadavg())
+    return out
+
+
+def report(r: dict[str, Any]) -> str:
+    def line(label: str, p: str) -> str:
+        return (f"{label:<26} jitter p50 {r[p + 'jitter_p50_us']:7.1f} us  p99 {r[p + 'jitter_p99_us']:7.1f} us  "
+                f"max {r[p + 'jitter_max_us']:8.1f} us  late>2ms {r[p + 'late_over_2ms']:5d} "
+                f"of {r[p + 'cycles']} ({100.0 * r[p + 'late_over_2ms'] / max(r[p + 'cycles'], 1):.3f}%)")
+
+    lines = [f"control loop at {1.0 / r['period_s']:g} Hz, {r['seconds']:g} s per phase; "
+             f"load average {r['load_average_start'][0]:.2f} -> {r['load_average_end'][0]:.2f}",
+             "real-time settings: " + "; ".join(r["realtime"]),
+             line("bare timer loop", "bare_") + f"  overruns {r['bare_overruns']}",
+             line("loop, quiet front end", "quiet_") + f"  overruns {r['quiet_overruns']}",
+             line("loop, busy front end", "busy_") + f"  overruns {r['busy_overruns']}",
+             line("loop, both phases", "") + f"  overruns {r['overruns']}",
+             f"compute per cycle (read..publish): p50 {r['compute_p50_us']:.1f} us  p99 {r['compute_p99_us']:.1f} us  "
+             f"max {r['compute_max_us']:.1f} us",
+             "per stage p50/p99 [us]: " + ", ".join(
+                 f"{s} {r['stages_us'][s + '_p50_us']:g}/{r['stages_us'][s + '_p99_us']:g}"
+                 for s in ("read", "estimate", "control", "safety", "write", "publish", "commands", "total")),
+             f"busy front end: {r['snapshot_reads']} snapshot reads, {r['recorded_samples']} samples recorded, "
+             f"{r['recorded_lost']} lost, {r['recorded_gaps']} gaps",
+             f"control process RSS: {r['rss_start_mb']:.1f} MB at start, {r['rss_end_mb']:.1f} MB at end "
+             f"(growth {r['rss_growth_mb']:+.2f} MB); final state {r['final_state']}"]
+    return "\n".join(lines)
