@@ -170,11 +170,6 @@ class Motion:
     joint_accels: Array
 
 
-def _finite(values: Array, name: str, unit: str) -> None:
-    if not np.all(np.isfinite(values)):
-        raise KinematicsError(f"{name} must be finite [{unit}], got {values.tolist()}")
-
-
 def inverse_kinematics(geometry: Geometry, heave: float, roll: float, pitch: float) -> IKSolution:
     """Closed-form IK of one pose (DESIGN.md "Kinematic facts").
 
@@ -186,10 +181,13 @@ def inverse_kinematics(geometry: Geometry, heave: float, roll: float, pitch: flo
         UnreachableError: a rod cannot reach its joint (the pose cannot be assembled).
         KinematicsError: a non-finite input.
     """
-    _finite(np.array([heave, roll, pitch], dtype=float), "pose (heave, roll, pitch)", "m, rad")
+    heave, roll, pitch = float(heave), float(roll), float(pitch)
+    # math.isfinite on three floats: a numpy check here would cost more than the IK itself.
+    if not (math.isfinite(heave) and math.isfinite(roll) and math.isfinite(pitch)):
+        raise KinematicsError(f"pose (heave, roll, pitch) must be finite [m, rad], got {[heave, roll, pitch]}")
     pose6, joints, s, q = np.empty(6), np.empty((3, 3)), np.empty(3), np.empty(3)
     g, h, l = geometry.base_radius, geometry.platform_radius, geometry.rod_length
-    if not K.ik_into(float(heave), float(roll), float(pitch), g, h, l, pose6, joints, s, q):
+    if not K.ik_into(heave, roll, pitch, g, h, l, pose6, joints, s, q):
         leg = int(np.flatnonzero(np.isnan(s))[0]) + 1
         raise UnreachableError(
             f"pose heave={heave:.6g} m, roll={math.degrees(roll):.4g} deg, pitch={math.degrees(pitch):.4g} deg "
@@ -253,7 +251,8 @@ def forward_kinematics(geometry: Geometry, sliders: npt.ArrayLike,
     s = np.array(sliders, dtype=np.float64).reshape(-1)
     if s.shape != (3,):
         raise KinematicsError(f"sliders must be 3 heights [m], got shape {s.shape}")
-    _finite(s, "sliders", "m")
+    if not (math.isfinite(s[0]) and math.isfinite(s[1]) and math.isfinite(s[2])):
+        raise KinematicsError(f"sliders must be finite [m], got {s.tolist()}")
     if not (tol > 0.0 and math.isfinite(tol)):
         raise KinematicsError(f"tol must be a positive finite number [m], got {tol!r}")
     if guess is None:
