@@ -19,7 +19,7 @@ import numpy.typing as npt
 from server.control.controller import Controller, JointReference
 from server.control.cycle import ControlCycle
 from server.errors import HardwareError
-from server.io.hardware import HardwareInterface, Status
+from server.io.hardware import HardwareInterface, Lifecycle, Status
 from server.model.robot import Robot
 
 __all__ = ["RunLog", "run_closed_loop"]
@@ -103,7 +103,7 @@ def run_closed_loop(robot: Robot, hardware: HardwareInterface, controller: Contr
     """
     T = robot.params.control.period if period is None else float(period)
     home = np.asarray(reference(0, 0.0).position if start is None else start, dtype=np.float64)
-    if hardware.state.value == "unconfigured":
+    if hardware.state is Lifecycle.UNCONFIGURED:
         hardware.configure()
     hardware.home_to(home)
     cycle = ControlCycle(robot, controller, velocity_cutoff=velocity_cutoff)
@@ -137,7 +137,7 @@ def run_closed_loop(robot: Robot, hardware: HardwareInterface, controller: Contr
             iters[k] = res.fk_iterations
             cost[k] = (res.estimate_ns + res.control_ns) / 1e3
     finally:
-        if hardware.state.value == "active":
+        if hardware.state is Lifecycle.ACTIVE:
             hardware.deactivate()
     return RunLog(np.arange(n) * T, cols["ref"], cols["refv"], cols["s"], cols["sd"], cols["pose"],
                   cols["f"], cols["v"], sat, counts, iters, cost,

@@ -16,7 +16,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from server.io.hardware import HardwareInterface, Status
+from server.io.hardware import HardwareInterface, Lifecycle, Status
 from server.model.params import RobotParams
 from server.model.simulator import VirtualRobot
 
@@ -78,7 +78,7 @@ class SimHardware(HardwareInterface):
     def write(self, t: float, dt: float) -> Status:
         """Write the command, then let the plant run for ``dt`` [s] with it held."""
         status = super().write(t, dt)
-        if dt > 0.0 and self.state.value in ("inactive", "active"):
+        if dt > 0.0 and self.state in (Lifecycle.INACTIVE, Lifecycle.ACTIVE):
             if not self.amplifiers_enabled:
                 self._applied[:] = 0.0
             self.plant.step(self._applied, dt)
