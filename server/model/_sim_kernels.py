@@ -41,6 +41,30 @@ NX = 22
 
 STEP_OK = 0
 
+# The derivative evaluation is the hot path (12 a period). A call between compiled functions
+# passes every array as a multi-word struct and updates its reference count, which costs
+# about as much as the arithmetic of these small kernels; so the evaluation uses copies of
+# the dynamics kernels that numba inlines here (only here: inlining them everywhere would
+# multiply the compile time of every caller). Same source, same arithmetic, same results.
+_INLINE_COPY = dict(_INLINE, cache=False)  # never compiled on their own
+_fk = njit(**_INLINE_COPY)(D.fk.py_func)
+_kin_fill_joints = njit(**_INLINE_COPY)(D.kin_fill_joints.py_func)
+_vel_fill = njit(**_INLINE_COPY)(D.vel_fill.py_func)
+_inverse_dynamics = njit(**_INLINE_COPY)(D.inverse_dynamics.py_func)
+_mass_matrix = njit(**_INLINE_COPY)(D.mass_matrix.py_func)
+
+
+@njit(**_INLINE)
+def _solve_state(s: np.ndarray, q: np.ndarray, sp: np.ndarray, kin: np.ndarray) -> int:
+    """T.solve_state: warm FK from q, then the kinematics; the rare cold restart is not inlined."""
+    for i in range(3):
+        if not (math.isfinite(s[i]) and math.isfinite(q[i])):
+            return D.FK_NONFINITE
+    status, _ = _fk(s, q, sp[0], sp[1], sp[2], sp[4], int(sp[5]), kin)
+    if status != D.FK_OK:
+        return T.solve_state(s, q, sp, kin)
+    return _kin_fill_joints(s, q, sp[0], sp[1], sp[2], kin)
+
 
 @njit(**_INLINE)
 def drive_force(v: float, sp: np.ndarray) -> tuple[float, float]:
@@ -83,37 +107,40 @@ def stop_energy(s: np.ndarray, sp: np.ndarray) -> float:
     return e
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def accel(s: np.ndarray, sd: np.ndarray, q: np.ndarray, f: np.ndarray, x: np.ndarray,
           sp: np.ndarray, phi: np.ndarray, kin: np.ndarray, vel: np.ndarray, acc: np.ndarray,
-          mm: np.ndarray, out: np.ndarray, hold: np.ndarray) -> int:
+          mm: np.ndarray, out: np.ndarray, hold: np.ndarray, same_s: bool) -> int:
     """s̈ with the stuck sliders held; hold receives their friction (constraint) forces [N].
 
     M·s̈ = F − c − G + stops − friction, friction = fv·ṡ + fc·dir for slipping sliders; for a
     stuck slider the row is replaced by s̈_i = 0 and its friction solved for afterwards.
+    same_s: s is the slider set of the previous call, whose kinematics (kin) and mass matrix
+    (mm[:, :3]) are still valid: only the velocity-dependent part is evaluated.
     """
-    # First-order predictor of the rod angles from the previous evaluation, q += J_q·Δs,
-    # so that one Newton update reaches the tolerance (J_q is 0 before the first one).
-    for i in range(3):
-        q[i] += (kin[D.K_JQ + i, 0] * (s[0] - kin[D.K_S, 0]) + kin[D.K_JQ + i, 1] * (s[1] - kin[D.K_S, 1])
-                 + kin[D.K_JQ + i, 2] * (s[2] - kin[D.K_S, 2]))
-    st = T.solve_state(s, q, sp, kin)
-    if st != 0:
-        return st
-    D.vel_fill(kin, sd, sp[2], vel)
+    if not same_s:
+        # First-order predictor of the rod angles from the previous evaluation, q += J_q·Δs,
+        # so that one Newton update reaches the tolerance (J_q is 0 before the first one).
+        for i in range(3):
+            q[i] += (kin[D.K_JQ + i, 0] * (s[0] - kin[D.K_S, 0]) + kin[D.K_JQ + i, 1] * (s[1] - kin[D.K_S, 1])
+                     + kin[D.K_JQ + i, 2] * (s[2] - kin[D.K_S, 2]))
+        st = _solve_state(s, q, sp, kin)
+        if st != 0:
+            return st
+        _mass_matrix(kin, phi, acc, vel, mm)
+    _vel_fill(kin, sd, sp[2], vel)
     zero = acc[3]
     zero[0] = 0.0
     zero[1] = 0.0
     zero[2] = 0.0
     bias = mm[:, 3]
-    D.inverse_dynamics(kin, vel, phi, zero, sp[3], False, acc, bias)  # c + G
+    _inverse_dynamics(kin, vel, phi, zero, sp[3], False, acc, bias)  # c + G
     rhs = kin[D.K_SCR + 1]
     for i in range(3):
         r = f[i] - bias[i] + _stop_force(s[i], sd[i], sp)
         if sp[SP_FRICTION] != 0.0 and x[X_STUCK + i] == 0.0:
             r -= phi[D.DRV0 + 3 * i + 1] * sd[i] + phi[D.DRV0 + 3 * i + 2] * x[X_DIR + i]
         rhs[i] = r
-    D.mass_matrix(kin, phi, acc, vel, mm)
     sys = kin[D.K_SCR + 2:D.K_SCR + 5]
     b = kin[D.K_SCR + 5]
     for i in range(3):
@@ -154,30 +181,48 @@ def _release(x: np.ndarray, sp: np.ndarray, hold: np.ndarray) -> bool:
 @njit(**_JIT)
 def _rk4(x: np.ndarray, h: float, sp: np.ndarray, phi: np.ndarray, kin: np.ndarray,
          vel: np.ndarray, acc: np.ndarray, mm: np.ndarray, rk: np.ndarray) -> int:
-    """One RK4 substep of (s, ṡ) with the stick/slip modes frozen over it; rk (10, 3) scratch.
+    """One Runge–Kutta–Nyström substep of s̈ = f(s, ṡ), stick/slip modes frozen over it.
+
+    Nyström's fourth-order scheme for second-order systems (the classical RK4 rewritten for
+    s̈ = f(s, ṡ), same order, velocity dependence allowed):
+        a1 = f(s, v)
+        a2 = f(s_m, v + h/2·a1),  a3 = f(s_m, v + h/2·a2),  s_m = s + h/2·v + h²/8·a1
+        a4 = f(s + h·v + h²/2·a3, v + h·a3)
+        s ← s + h·v + h²/6·(a1 + a2 + a3),  v ← v + h/6·(a1 + 2a2 + 2a3 + a4).
+    Stages 2 and 3 share their slider positions, so the kinematics and the mass matrix (the
+    bulk of an evaluation) are computed 3 times per substep instead of 4.
 
     The first stage, at the substep start, also decides the stick/slip modes (breakaway
-    when the holding force exceeds static friction); rk rows: 0-1 stage state, 2-3 weighted
-    sums, 4-5 stage derivatives, 8 s̈, 9 holding forces.
+    when the holding force exceeds static friction). rk (10, 3) scratch rows: 0-1 stage
+    state, 2 Σ a1 + a2 + a3, 3 the velocity weights Σ, 4 the last stage's s̈, 8 s̈, 9 holding
+    forces.
     """
     s0 = x[X_S:X_S + 3]
     v0 = x[X_SD:X_SD + 3]
     q = x[X_Q:X_Q + 3]
     f = x[X_F:X_F + 3]
-    ss, vs, ks, kv = rk[0], rk[1], rk[2], rk[3]
+    ss, vs, ka, kv, prev = rk[0], rk[1], rk[2], rk[3], rk[4]
     a = rk[8]
     for i in range(3):
-        ks[i] = 0.0
+        ka[i] = 0.0
         kv[i] = 0.0
     friction = sp[SP_FRICTION] != 0.0
     for stage in range(4):
-        c = 0.0 if stage == 0 else (0.5 * h if stage < 3 else h)
-        wgt = 1.0 if (stage == 0 or stage == 3) else 2.0
         for i in range(3):
-            ss[i] = s0[i] + c * rk[5, i] if stage else s0[i]
-            vs[i] = v0[i] + c * rk[4, i] if stage else v0[i]
-        for _ in range(4 if stage == 0 else 1):
-            st = accel(ss, vs, q, f, x, sp, phi, kin, vel, acc, mm, a, rk[9])
+            if stage == 0:
+                ss[i] = s0[i]
+                vs[i] = v0[i]
+            elif stage == 1:
+                ss[i] = s0[i] + 0.5 * h * v0[i] + 0.125 * h * h * prev[i]
+                vs[i] = v0[i] + 0.5 * h * prev[i]
+            elif stage == 2:
+                vs[i] = v0[i] + 0.5 * h * prev[i]   # same positions as stage 2
+            else:
+                ss[i] = s0[i] + h * v0[i] + 0.5 * h * h * prev[i]
+                vs[i] = v0[i] + h * prev[i]
+        for it in range(4 if stage == 0 else 1):
+            # Repeated stick/slip decisions at the substep start reuse its kinematics.
+            st = accel(ss, vs, q, f, x, sp, phi, kin, vel, acc, mm, a, rk[9], stage == 2 or it > 0)
             if st != 0:
                 return st
             if stage != 0 or not friction or not _release(x, sp, rk[9]):
@@ -186,15 +231,16 @@ def _rk4(x: np.ndarray, h: float, sp: np.ndarray, phi: np.ndarray, kin: np.ndarr
             for i in range(3):
                 if x[X_STUCK + i] == 0.0 and v0[i] != 0.0:
                     x[X_DIR + i] = 1.0 if v0[i] > 0.0 else -1.0
+        wgt = 1.0 if (stage == 0 or stage == 3) else 2.0
         for i in range(3):
-            rk[5, i] = vs[i]   # ds/dt of this stage
-            rk[4, i] = a[i]    # dṡ/dt of this stage
-            ks[i] += wgt * vs[i]
+            prev[i] = a[i]
             kv[i] += wgt * a[i]
+            if stage < 3:
+                ka[i] += a[i]
     for i in range(3):
         if x[X_STUCK + i] != 0.0:
             continue
-        s0[i] += h / 6.0 * ks[i]
+        s0[i] += h * v0[i] + h * h / 6.0 * ka[i]
         v0[i] += h / 6.0 * kv[i]
     return 0
 
