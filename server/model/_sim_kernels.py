@@ -308,11 +308,36 @@ def _refined(x: np.ndarray, h: float, sp: np.ndarray, phi: np.ndarray, kin: np.n
     return 0
 
 
+# int64 block iw of the per-period call: encoder counters, power-up offsets, counter mask.
+I_COUNTS, I_OFFSETS, I_MASK = 0, 3, 6
+NI = 7
+
+
 @njit(**_JIT)
-def step(x: np.ndarray, sp: np.ndarray, phi: np.ndarray, volts: np.ndarray, noise: np.ndarray,
-         dt: float, kin: np.ndarray, vel: np.ndarray, acc: np.ndarray, mm: np.ndarray,
-         rk: np.ndarray, saved: np.ndarray, counts: np.ndarray, offsets: np.ndarray,
-         mask: np.int64) -> int:
+def step(x: np.ndarray, sp: np.ndarray, phi: np.ndarray, kin: np.ndarray, vel: np.ndarray,
+         acc: np.ndarray, mm: np.ndarray, rk: np.ndarray, saved: np.ndarray, iw: np.ndarray,
+         volts: np.ndarray, noise: np.ndarray, dt: float) -> int:
+    """One control period (:func:`_period`); on failure x is restored to the period start.
+
+    The work blocks come first so that the Python side binds them once (functools.partial);
+    every array argument costs dispatch time, hence the int64 block iw (counts, offsets,
+    mask) and the backup of x in saved[2] instead of a copy on the Python side.
+    """
+    for i in range(NX):
+        saved[2, i] = x[i]
+    st = _period(x, sp, phi, volts, noise, dt, kin, vel, acc, mm, rk, saved,
+                 iw[I_COUNTS:I_COUNTS + 3], iw[I_OFFSETS:I_OFFSETS + 3], iw[I_MASK])
+    if st != STEP_OK:
+        for i in range(NX):
+            x[i] = saved[2, i]
+    return st
+
+
+@njit(**_JIT)
+def _period(x: np.ndarray, sp: np.ndarray, phi: np.ndarray, volts: np.ndarray, noise: np.ndarray,
+            dt: float, kin: np.ndarray, vel: np.ndarray, acc: np.ndarray, mm: np.ndarray,
+            rk: np.ndarray, saved: np.ndarray, counts: np.ndarray, offsets: np.ndarray,
+            mask: np.int64) -> int:
     """Advance one control period dt [s] holding the forces of ``volts`` (sample and hold).
 
     noise: 9 standard normals (relative force, absolute force, encoder) for this period.
@@ -320,7 +345,7 @@ def step(x: np.ndarray, sp: np.ndarray, phi: np.ndarray, volts: np.ndarray, nois
     and their force has a kink at the stroke limit: a substep that makes or breaks a
     contact, or runs while a slider moves against a stop, is redone in finer pieces (and
     the piece containing the kink finer still), which keeps RK4's accuracy and the energy
-    balance there; a robot resting on a stop runs at the normal step. saved (2, NX) scratch.
+    balance there; a robot resting on a stop runs at the normal step. saved (≥2, NX) scratch.
     """
     for i in range(3):
         vout, force = drive_force(volts[i], sp)

@@ -10,6 +10,7 @@ the robot file; the options below switch parts off or add noise. Seeded and dete
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -138,17 +139,21 @@ class VirtualRobot:
         if self._fixed_offsets is not None and self._fixed_offsets.shape != (3,):
             raise DynamicsError(f"encoder_offsets must be 3 counter values, got shape {self._fixed_offsets.shape}")
         self._x = np.zeros(SK.NX)
-        self._saved = np.zeros(SK.NX)
-        self._scratch = np.zeros((2, SK.NX))
+        self._scratch = np.zeros((3, SK.NX))  # rows 0-1 substep saves, 2 the period start
         self._kin = np.zeros((D.NK, 6))
         D.init_kin(self._kin)
         self._vel = np.zeros((D.NV, 3))
         self._acc = np.zeros((4, 3))
         self._mm = np.zeros((3, 4))
         self._rk = np.zeros((10, 3))
-        self._counts = np.zeros(3, dtype=np.int64)
-        self._offsets = np.zeros(3, dtype=np.int64)
-        self._volts = np.zeros(3)
+        self._iw = np.zeros(SK.NI, dtype=np.int64)
+        self._iw[SK.I_MASK] = self._mask
+        self._counts = self._iw[SK.I_COUNTS:SK.I_COUNTS + 3]
+        self._offsets = self._iw[SK.I_OFFSETS:SK.I_OFFSETS + 3]
+        self._wide = bits == 64
+        # The per-period kernel with the work blocks bound (they are only changed in place).
+        self._kernel = functools.partial(SK.step, self._x, self._sp, self._phi, self._kin, self._vel,
+                                         self._acc, self._mm, self._rk, self._scratch, self._iw)
         self.reset()
 
     def __repr__(self) -> str:
@@ -248,20 +253,16 @@ class VirtualRobot:
             self._noise_row += 1
         else:
             noise = self._noise[0]
-        saved = self._saved
-        saved[:] = self._x
-        st = SK.step(self._x, self._sp, self._phi, v, noise, float(dt_control), self._kin, self._vel,
-                     self._acc, self._mm, self._rk, self._scratch, self._counts, self._offsets, self._mask)
-        if st:
-            self._x[:] = saved
-            s = saved[SK.X_S:SK.X_S + 3]
-            raise DynamicsError(f"simulation left the assembly region at t = {saved[SK.X_T]:.6g} s "
+        if self._kernel(v, noise, float(dt_control)):
+            x = self._x  # the kernel restored the state of the period start
+            s = x[SK.X_S:SK.X_S + 3]
+            raise DynamicsError(f"simulation left the assembly region at t = {x[SK.X_T]:.6g} s "
                                 f"(sliders {s.tolist()} m): the rods cannot reach the platform")
 
     def read_encoders(self) -> npt.NDArray[np.int64]:
         """Raw counter values as the counter card reports them (wrap at its width)."""
         out = self._counts.copy()
-        return out.view(np.uint64) if self._bits == 64 else out
+        return out.view(np.uint64) if self._wide else out
 
     # -- run-time changes -----------------------------------------------------------------
     def set_payload(self, mass: float, com: npt.ArrayLike = (0.0, 0.0, 0.0),
