@@ -178,7 +178,13 @@ def _release(x: np.ndarray, sp: np.ndarray, hold: np.ndarray) -> bool:
     return True
 
 
-@njit(**_JIT)
+# Fused multiply-adds and reassociation in the substep (the evaluation is inlined into it):
+# rounding-level changes only, far below the FK tolerance and the energy budget. No
+# nnan/ninf: the non-finite checks of the FK and the solve must keep working.
+_FAST = dict(_JIT, fastmath={"contract", "nsz", "reassoc", "arcp"})
+
+
+@njit(**_FAST)
 def _rk4(x: np.ndarray, h: float, sp: np.ndarray, phi: np.ndarray, kin: np.ndarray,
          vel: np.ndarray, acc: np.ndarray, mm: np.ndarray, rk: np.ndarray) -> int:
     """One Runge–Kutta–Nyström substep of s̈ = f(s, ṡ), stick/slip modes frozen over it.
