@@ -79,3 +79,35 @@ def test_bad_period_refused():
     """A non-positive period is refused with its unit."""
     with pytest.raises(ValueError, match=r"\[s\]"):
         PeriodicTimer(0.0)
+
+
+class _FakeLibc:
+    """mlockall that refuses MCL_ONFAULT (EINVAL, as a kernel older than 4.4 does) or accepts it."""
+
+    def __init__(self, onfault_ok: bool) -> None:
+        self.onfault_ok = onfault_ok
+        self.calls: list[int] = []
+
+    def mlockall(self, flags: int) -> int:
+        self.calls.append(flags)
+        if flags & 4 and not self.onfault_ok:
+            return -1  # errno EINVAL (the test's get_errno)
+        return 0
+
+
+@pytest.mark.parametrize("onfault_ok", [True, False])
+def test_memory_is_locked_on_fault_with_a_clean_fallback(monkeypatch, onfault_ok):
+    """mlockall(CURRENT|FUTURE|ONFAULT) first (no populating every mapped library); where the
+    kernel refuses ONFAULT, plain CURRENT|FUTURE, and the report says which."""
+    from server.control import realtime
+
+    libc = _FakeLibc(onfault_ok)
+    monkeypatch.setattr(realtime.ctypes, "CDLL", lambda *a, **k: libc)
+    monkeypatch.setattr(realtime.ctypes, "get_errno", lambda: 0 if onfault_ok else 22)
+    monkeypatch.setattr(realtime.os, "sched_setscheduler", lambda *a: None)
+    monkeypatch.setattr(realtime.os, "sched_setaffinity", lambda *a: None)
+    report = realtime.configure_realtime(disable_gc=False)
+    assert report.memory_locked
+    assert libc.calls == ([1 | 2 | 4] if onfault_ok else [1 | 2 | 4, 1 | 2])
+    note = next(n for n in report.notes if "mlockall" in n)
+    assert ("MCL_ONFAULT)" in note) if onfault_ok else ("MCL_ONFAULT refused" in note)

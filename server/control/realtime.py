@@ -17,7 +17,8 @@ __all__ = ["RealtimeReport", "configure_realtime"]
 
 log = logging.getLogger("prs3.realtime")
 
-_MCL_CURRENT, _MCL_FUTURE = 1, 2
+_MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
+_EINVAL = 22
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,14 @@ def configure_realtime(*, priority: int = 80, cpu: int | None = None, lock_memor
     Args:
         priority: SCHED_FIFO priority (1–99).
         cpu: CPU to pin to; ``None``: the last CPU, leaving CPU 0 to the front end.
-        lock_memory: mlockall(MCL_CURRENT | MCL_FUTURE), so no page fault stalls the loop.
+        lock_memory: mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT): every page the process
+            has touched, or touches later, stays in RAM, so no page is swapped out under the
+            loop. MCL_ONFAULT (Linux >= 4.4) locks pages as they are touched instead of
+            populating every mapping: without it the kernel faults in every page of every
+            mapped library (numba's LLVM alone is hundreds of MB) and resident memory more
+            than doubles. Where the kernel refuses the flag (EINVAL), plain
+            MCL_CURRENT | MCL_FUTURE is used, and the report says so. The loop touches its
+            working set (warm-up, a prefaulted history ring) before the deadlines start.
         disable_gc: gc.freeze() then gc.disable(): the loop's steady state allocates only
             short-lived objects that reference counting frees; a collector pass would be a
             multi-millisecond pause.
@@ -66,9 +74,13 @@ def configure_realtime(*, priority: int = 80, cpu: int | None = None, lock_memor
         libc_name = ctypes.util.find_library("c")
         try:
             libc = ctypes.CDLL(libc_name, use_errno=True)
-            if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+            if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) == 0:
                 locked = True
-                notes.append("memory locked (mlockall)")
+                notes.append("memory locked as touched (mlockall MCL_CURRENT|MCL_FUTURE|MCL_ONFAULT)")
+            elif ctypes.get_errno() == _EINVAL and libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+                locked = True
+                notes.append("memory locked (mlockall MCL_CURRENT|MCL_FUTURE; MCL_ONFAULT refused by this "
+                             "kernel: every mapped page is resident)")
             else:
                 notes.append(f"mlockall refused (errno {ctypes.get_errno()})")
         except OSError as exc:
