@@ -274,3 +274,95 @@ def test_overrun_is_counted_flagged_and_checked():
         loop.t += 0.005
         loop.step(loop.t, 0.005, late=0.004, overrun=True)
         assert loop.supervisor.state is S.FAULT and int(shm.snapshot()["state"]) == S.FAULT.code
+
+
+def _settle(loop: ControlLoop) -> None:
+    while loop.supervisor.state in (S.RUNNING, S.PARKING):
+        loop.run_for(200)
+
+
+def test_commands_leave_no_reference_cycles_with_the_collector_off():
+    """The loop process runs with the GC disabled: repeated trajectories and every other command
+    (pickled as the socket would carry them, rejections included) must create no garbage cycles,
+    or its memory would grow for as long as it runs."""
+    import gc
+    import pickle
+
+    from server.control.loop import StatusQuery
+    from server.control.references import PlannedTrajectory
+    from server.control.trajectories import Sine, plan
+
+    name = f"prs3_test_gc_{os.getpid()}"
+    with SharedState.create(name, capacity=512, replace=True) as shm:
+        loop = ready_at_home()
+        loop.shm = shm
+        sine = plan(ROBOT, Sine((ROBOT.params.geometry.home_heave, 0.0, 0.0), "heave", 0.01, 0.5, cycles=1,
+                                fade=0.2), period=loop.period)
+        off = plan(ROBOT, PointToPoint((0.47, 0.0, 0.0), (0.46, 0.0, 0.0), 0.5), period=loop.period)
+
+        def send(cmd: C.Command) -> C.Reply:
+            return loop.submit(pickle.loads(pickle.dumps(cmd)))
+
+        def session() -> None:
+            ok(send(C.RunTrajectory(trajectory=PlannedTrajectory(sine, "sine"), description="sine")))
+            _settle(loop)
+            assert send(StatusQuery()).accepted
+            assert not send(_unchecked(C.SetGains, gains=(("kp", (math.nan,) * 3),))).accepted
+            ok(send(_unchecked(C.SetGains, gains=(("kp", (20000.0,) * 3),))))
+            assert not send(C.RunTrajectory(trajectory=PlannedTrajectory(off, "off"))).accepted
+            assert not send(C.RunTrajectory(trajectory=PointToPoint((0.45, 0.0, 0.0), (0.6, 0.0, 0.0), 1.0))).accepted
+            ok(send(C.SelectController(name="paden-panja")))
+            ok(send(C.SelectController(name="pd-g")))
+            ok(send(C.Jog(rates=(0.002, 0.0, 0.0))))
+            _settle(loop)
+            ok(send(C.RunTrajectory(trajectory=SliderGoal(HOME, 0.3, 0.1, 0.5))))
+            _settle(loop)
+            ok(send(C.EStop()))
+            loop.run_for(5)
+            ok(send(C.Reset()))
+            ok(send(C.Enable()))
+            ok(send(C.RunTrajectory(trajectory=SliderGoal(HOME, 0.3, 0.1, 0.5))))
+            _settle(loop)
+            assert loop.supervisor.state is S.READY, loop.supervisor.cause
+
+        session()  # first calls: caches, lazily built objects
+        gc.collect()
+        was_enabled = gc.isenabled()
+        gc.disable()
+        gc.set_debug(gc.DEBUG_SAVEALL)
+        try:
+            for _ in range(3):
+                session()
+            found = gc.collect()
+            garbage = [type(o).__name__ for o in gc.garbage]
+        finally:
+            gc.set_debug(0)
+            gc.garbage.clear()
+            if was_enabled:
+                gc.enable()
+        assert found == 0, f"reference cycles left by the loop: {sorted(set(garbage))}"
+
+
+def test_fault_injection_is_refused_without_the_test_hook():
+    """InjectFault is a test hook: a loop started without LoopOptions(test_hooks=True) rejects it."""
+    from server.control.loop import InjectFault
+    from server.errors import CommandError
+
+    loop = make_loop()
+    reply = loop.submit(InjectFault(fault="encoder_jump"))
+    assert not reply.accepted and "test_hooks=True" in reply.reason
+    with pytest.raises(CommandError, match="inject.fault must be one of"):
+        InjectFault(fault="melt")
+
+
+def test_injected_encoder_jump_faults_in_the_same_period():
+    """The hook's encoder jump acts like a glitched line: fault and 0 V the cycle that reads it; 'none' undoes it."""
+    from server.control.loop import InjectFault
+
+    loop = ready_at_home(test_hooks=True)
+    ok(loop.submit(InjectFault(fault="encoder_jump", counts=200_000, channel=2)))
+    loop.run_for(1)
+    assert loop.supervisor.state is S.FAULT and loop.supervisor.cause == "encoder_jump"
+    assert np.all(loop.hw.output == 0.0)
+    ok(loop.submit(InjectFault(fault="none")))
+    assert "_read_counts" not in vars(loop.hw)

@@ -32,7 +32,7 @@ def ok(reply):
 @pytest.fixture(scope="module")
 def client():
     c = LoopClient.start(LoopOptions(name=f"prs3_t{os.getpid()}", heartbeat_timeout=0.5, park_speed=0.05,
-                                     park_accel=0.5))
+                                     park_accel=0.5, test_hooks=True))
     yield c
     c.stop()
 
@@ -99,13 +99,97 @@ def test_snapshots_are_never_torn_under_concurrent_reads(client):
     assert not bad and len(set(seen)) > 100
 
 
+def test_loop_process_loads_its_kernels_from_the_cache_and_stays_small(client):
+    """The loop compiled nothing itself (a forked child primed numba's cache) and is < 200 MB resident."""
+    status = client.status()
+    assert status["startup"]["numba_cache_hits"] > 0 and status["startup"]["numba_compiled"] == 0, status["startup"]
+    assert status["rss_mb"] < 200.0, status["rss_mb"]
+
+
+def _settled_on_the_stops(c: LoopClient) -> None:
+    """With 0 V the platform sinks onto its lower stops; wait until the sliders stop moving."""
+    last = c.snapshot()["sliders"].copy()
+    for _ in range(40):
+        time.sleep(0.1)
+        now = c.snapshot()["sliders"].copy()
+        if np.abs(now - last).max() < 1e-6:
+            return
+        last = now
+
+
+def test_encoder_glitch_in_the_process_faults_with_zero_volts_in_that_period(client):
+    """A count jump injected into the running process: the record of the very period that reads it
+    is already in fault with 0 V out (history ring, every period)."""
+    to_ready_at_home(client)
+    reader = client.reader("latest")
+    reader.drain()
+    ok(client.inject_fault("encoder_jump", counts=200_000, channel=1))
+    client.wait_state("fault", 2)
+    try:
+        time.sleep(0.05)
+        rec = reader.drain()
+        jump = np.flatnonzero(np.abs(np.diff(rec["sliders"][:, 1])) > 0.01)
+        assert jump.size, "the injected jump never showed in the records"
+        k = int(jump[0]) + 1
+        assert int(rec["state"][k - 1]) == S.READY.code and np.any(rec["volts"][k - 1] != 0.0)
+        assert int(rec["state"][k]) == S.FAULT.code, "not in fault in the period that read the jump"
+        assert np.all(rec["volts"][k] == 0.0)
+        assert np.all(np.diff(rec["index"].astype(np.int64)) == 1)
+        assert client.status()["cause"] == "encoder_jump"
+    finally:
+        ok(client.inject_fault("none"))
+    _settled_on_the_stops(client)
+    ok(client.reset())
+
+
+def _dead_card(c: LoopClient, kind: str) -> None:
+    ok(c.inject_fault(kind))
+    snap = c.wait_state("fault", 2)
+    assert c.status()["cause"] == "hardware" and np.all(snap["volts"] == 0.0)
+    i0 = int(c.snapshot()["index"])
+    time.sleep(0.3)
+    assert c.process.is_alive() and int(c.snapshot()["index"]) > i0 + 150  # still cycling, still publishing
+    assert c.safety_state() is S.FAULT
+    assert not c.reset().accepted  # the card is still dead
+
+
+def test_dead_counter_card_in_the_process_faults_and_the_loop_runs_on(client):
+    """Reads fail: fault (cause hardware), 0 V, the process lives and keeps publishing; reset is
+    refused while the card is dead and reconfigures it once it answers again."""
+    to_ready_at_home(client)
+    try:
+        _dead_card(client, "read")
+    finally:
+        ok(client.inject_fault("none"))
+    _settled_on_the_stops(client)
+    ok(client.reset())
+    client.wait_state("idle", 1)
+
+
+def test_dead_dac_card_in_the_process_faults_and_the_loop_runs_on():
+    """Writes fail (0 V cannot even be written): fault, the process lives and publishes; the card is
+    finalized, so reset says to restart the loop. Its own process: this loop cannot be reused."""
+    c = LoopClient.start(LoopOptions(name=f"prs3_tw{os.getpid()}", heartbeat_timeout=math.inf, test_hooks=True))
+    try:
+        ok(c.home())
+        ok(c.enable())
+        c.wait_state("ready", 2)
+        _dead_card(c, "write")
+        ok(c.inject_fault("none"))
+        reply = c.reset()
+        assert not reply.accepted and "restart the loop" in reply.reason
+    finally:
+        assert c.stop() == 0
+
+
 def test_recorder_loses_no_sample_over_20_seconds(client, tmp_path):
     """The front end records 20 s at 1 kHz while the loop runs: every index once, none lost."""
     to_ready_at_home(client)
     path = tmp_path / "run.parquet"
     start = int(client.snapshot()["index"])
     with client.record(path, {"controller": "pd-g"}) as rec:
-        client.wait_for(lambda s: int(s["index"]) > start + 20_000, timeout=40)
+        # the recorder thread starts from the latest record a moment after `start`: a little margin
+        client.wait_for(lambda s: int(s["index"]) > start + 20_500, timeout=40)
     run = read_run(path)
     idx = run["index"].astype(np.int64)
     assert rec.lost == 0 and rec.gaps == 0

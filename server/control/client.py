@@ -35,7 +35,7 @@ import numpy.typing as npt
 
 from server.control import commands as C
 from server.control._link import CommandClient
-from server.control.loop import LoopOptions, StatusQuery, serve
+from server.control.loop import InjectFault, LoopOptions, StatusQuery, serve
 from server.control.recorder import Recorder, RunSummary
 from server.control.references import PlannedTrajectory, SliderGoal
 from server.control.safety import SafetyState
@@ -234,6 +234,12 @@ class LoopClient:
 
     def reset(self) -> C.Reply:
         return self.send(C.Reset())
+
+    def inject_fault(self, fault: str, *, counts: int = 200_000, channel: int = 1) -> C.Reply:
+        """Test hook (loop started with ``LoopOptions(test_hooks=True)``, else rejected): an
+        encoder jump of ``counts`` on ``channel`` (``"encoder_jump"``), a card that stops
+        answering (``"read"``, ``"write"``; sim backend), or neither (``"none"``)."""
+        return self.send(InjectFault(fault=fault, counts=counts, channel=channel))
 
     def status(self) -> dict[str, Any]:
         """The loop's state, controller, gains and timing summary (p50/p99/max per stage)."""

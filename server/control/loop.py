@@ -28,6 +28,7 @@ import os
 import signal
 import time
 import json
+import weakref
 from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar, Literal
 
@@ -44,12 +45,13 @@ from server.control.safety import OUTPUT_STATES, SafetyEvent, SafetyState, Super
 from server.control.shm import SharedState
 from server.control.timing import Histogram, PeriodicTimer, percentile_of
 from server.control.trajectories import JointTrajectory, plan
-from server.errors import HardwareError, Prs3Error
+from server.errors import CommandError, HardwareError, Prs3Error
 from server.io.hardware import HardwareInterface, Lifecycle, Status
 from server.io.homing import HardStopHoming, HomingStatus, home_at_known_pose, parked_sliders
 from server.model.robot import Robot
 
-__all__ = ["ControlLoop", "LoopOptions", "STAGES", "StatusQuery", "TimingStats", "serve"]
+__all__ = ["ControlLoop", "INJECTABLE_FAULTS", "InjectFault", "LoopOptions", "STAGES", "StatusQuery", "TimingStats",
+           "numba_cache_counts", "serve"]
 
 log = logging.getLogger("prs3.loop")
 S = SafetyState
@@ -81,6 +83,14 @@ class LoopOptions:
         realtime: ask for SCHED_FIFO, affinity, mlock, GC off (:func:`configure_realtime`).
         cpu, priority: of the real-time settings.
         replace_stale: take over a shared block left by a crashed loop.
+        prime_cache: before building, run the build and warm-up once in a forked child, so
+            that numba kernels whose disk cache is stale (a changed source file, a new
+            machine) are compiled there and this process only loads them from the cache.
+            LLVM keeps the memory of a compilation for good: a loop that compiled its
+            kernels itself is several hundred MB larger, for as long as it runs.
+        test_hooks: accept :class:`InjectFault` commands (tests of the loop *process*:
+            an encoder jump, a card that stops answering). Rejected otherwise; never set it
+            on a real robot.
     """
 
     name: str = "prs3_state"
@@ -105,6 +115,8 @@ class LoopOptions:
     cpu: int | None = None
     priority: int = 80
     replace_stale: bool = True
+    prime_cache: bool = True
+    test_hooks: bool = False
 
 
 class TimingStats:
@@ -179,6 +191,7 @@ class ControlLoop:
         low = params.geometry.stroke[0]
         self.park_goal = (low + o.park_clearance,) * 3
         self.log_events: list[SafetyEvent] = []
+        self.startup: dict[str, Any] = {}
 
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
@@ -453,9 +466,25 @@ class ControlLoop:
         return {"state": self.supervisor.state.value, "cause": self.supervisor.cause, "homed": self.supervisor.homed,
                 "controller": ctl.name, "gains": {k: v.tolist() for k, v in ctl.gains.items()},
                 "source": self.source.name, "hardware": self.hw.state.value, "hardware_error": self.hw.last_error,
-                "period": self.period, "t": self.t,
+                "period": self.period, "t": self.t, "startup": self.startup, "rss_mb": _rss_mb(),
                 "timing": {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                            for k, v in self.timing.summary().items()}}
+
+    def _on_inject(self, cmd: InjectFault) -> str | None:
+        if not self.options.test_hooks:
+            return "fault injection is a test hook: start the loop with LoopOptions(test_hooks=True)"
+        hw = self.hw
+        if cmd.fault in ("encoder_jump", "none"):
+            hw.__dict__.pop("_read_counts", None)
+            if cmd.fault == "encoder_jump":
+                hw._read_counts = _CountJump(hw, cmd.channel, cmd.counts)  # type: ignore[method-assign]
+        if cmd.fault != "encoder_jump":
+            inject = getattr(hw, "inject_fault", None)
+            if inject is None:
+                return f"a dead card can only be simulated by the sim backend, not {type(hw).__name__}"
+            inject(cmd.fault)
+        log.warning("test hook: fault %r injected", cmd.fault)
+        return None
 
     def _on_estop(self, cmd: C.EStop) -> None:
         self.supervisor.estop(cmd.cause, f"e-stop by {cmd.cause}", t=self.t)
@@ -645,6 +674,131 @@ class StatusQuery(C.Command):
     kind: ClassVar[str] = "status"
 
 
+INJECTABLE_FAULTS = ("encoder_jump", "read", "write", "none")
+
+
+@dataclass(frozen=True, kw_only=True)
+class InjectFault(C.Command):
+    """Test hook: make the hardware misbehave from the next cycle on (accepted only by a loop
+    started with ``LoopOptions(test_hooks=True)``; rejected with that reason otherwise).
+
+    Attributes:
+        fault: ``"encoder_jump"``: encoder ``channel`` reads ``counts`` off from the next read
+            on (a noisy line, lost counts; any backend). ``"read"`` / ``"write"``: the card stops
+            answering reads / writes (sim backend). ``"none"``: undo both.
+        counts: size of the jump [count].
+        channel: encoder 0, 1 or 2.
+    """
+
+    fault: str
+    counts: int = 200_000
+    channel: int = 1
+    kind: ClassVar[str] = "inject"
+
+    def validate(self) -> None:
+        super().validate()
+        if self.fault not in INJECTABLE_FAULTS:
+            raise CommandError(f"inject.fault must be one of {', '.join(INJECTABLE_FAULTS)}, got {self.fault!r}")
+        if isinstance(self.counts, bool) or not isinstance(self.counts, int):
+            raise CommandError(f"inject.counts must be an integer [count], got {self.counts!r}")
+        if self.channel not in (0, 1, 2):
+            raise CommandError(f"inject.channel must be 0, 1 or 2, got {self.channel!r}")
+
+
+class _CountJump:
+    """``hw._read_counts`` replacement adding a fixed jump to one channel (no reference cycle:
+    the hardware holds this object, this object holds the class's function, not the hardware)."""
+
+    def __init__(self, hw: HardwareInterface, channel: int, counts: int) -> None:
+        self._read = type(hw)._read_counts
+        self._hw = weakref.ref(hw)
+        self.channel, self.counts = channel, counts
+
+    def __call__(self, raw: list[int]) -> None:
+        self._read(self._hw(), raw)
+        raw[self.channel] += self.counts
+
+
+def _rss_mb() -> float:
+    """Resident memory of this process [MB] (NaN where /proc is missing)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return math.nan
+
+
+def numba_cache_counts() -> tuple[int, int]:
+    """(kernels loaded from numba's disk cache, kernels compiled) in this process so far."""
+    import sys
+
+    try:
+        from numba.core.registry import CPUDispatcher
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return 0, 0
+    hits = compiled = 0
+    for name, module in list(sys.modules.items()):
+        if not name.startswith("server.") or module is None:
+            continue
+        for value in list(vars(module).values()):
+            if isinstance(value, CPUDispatcher):
+                stats = value.stats
+                hits += sum(stats.cache_hits.values())
+                compiled += sum(stats.cache_misses.values())
+    return hits, compiled
+
+
+def _warm(options: LoopOptions, *, open_hardware: bool) -> ControlLoop:
+    """Build the loop and run each of its code paths once (every law, FK, workspace, plant)."""
+    robot, hw, model = _build(options)
+    loop = ControlLoop(robot, hw, options, model=model)
+    if open_hardware:
+        loop.start()
+    loop.warm_up()
+    if open_hardware:
+        loop.step(0.0, loop.period)
+    return loop
+
+
+def _prime_cache(options: LoopOptions) -> None:
+    """Warm numba's disk cache in a forked child (see :attr:`LoopOptions.prime_cache`).
+
+    Forked before this process has built anything, so the child shares the imported modules
+    and compiles whatever the cache lacks; its memory goes with it. A real card is never
+    opened by the child (the loop opens it once, itself).
+    """
+    if not hasattr(os, "fork"):
+        return
+    t0 = time.monotonic()
+    pid = os.fork()
+    if pid == 0:  # child: compile into the cache, then leave without any cleanup of the parent's
+        code = 1
+        try:
+            sim = _robot_backend(options) != "comedi"
+            _warm(options, open_hardware=sim)
+            code = 0 if numba_cache_counts()[1] == 0 else 3
+        except BaseException:  # noqa: BLE001 - the parent builds again and reports the error
+            code = 2
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    code = os.waitstatus_to_exitcode(status)
+    if code == 3:
+        log.info("numba cache was stale: kernels compiled into it in %.1f s by a throw-away process",
+                 time.monotonic() - t0)
+    elif code != 0:
+        log.warning("numba cache priming process exited with %d; the loop builds on its own", code)
+
+
+def _robot_backend(options: LoopOptions) -> str:
+    from server.model import load_robot
+
+    return load_robot(options.robot_file).params.hardware.backend
+
+
 def _build(options: LoopOptions) -> tuple[Robot, HardwareInterface, Any]:
     from server.io.homing import parked_sliders as parked
     from server.model import load_robot
@@ -667,6 +821,17 @@ def _build(options: LoopOptions) -> tuple[Robot, HardwareInterface, Any]:
     return robot, hw, model
 
 
+def _prefault(shm: SharedState) -> None:
+    """Touch every page of the history ring now (it is all zeros yet: no reader is misled).
+
+    Otherwise the ring's pages become resident one by one as the writer first reaches them
+    (capacity x 216 B, 6.75 MB by default): page faults inside the loop's periods and a
+    resident size that climbs for the first capacity x T seconds of a run.
+    """
+    ring = shm._ring  # the block's own numpy view of the ring
+    ring.view(np.uint8)[:] = 0
+
+
 def serve(options: LoopOptions, *, ready: Any = None) -> int:
     """Process entry point: build, apply the real-time settings, run until SIGTERM/SIGINT.
 
@@ -678,8 +843,11 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
     from server.control.realtime import configure_realtime
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if options.prime_cache:
+        _prime_cache(options)
     robot, hw, model = _build(options)
     shm = SharedState.create(options.name, capacity=options.capacity, replace=options.replace_stale)
+    _prefault(shm)
     server = CommandServer(options.name)
     loop = ControlLoop(robot, hw, options, shm=shm, commands=server, model=model)
     signal.signal(signal.SIGTERM, loop.request_stop)
@@ -689,6 +857,11 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
         loop.warm_up()
         loop.step(0.0, loop.period)  # warm every path once before the deadlines start
         loop.timing = TimingStats()
+        hits, compiled = numba_cache_counts()
+        loop.startup = {"numba_cache_hits": hits, "numba_compiled": compiled, "rss_mb_warm": _rss_mb()}
+        (log.warning if compiled else log.info)(
+            "numba: %d kernel(s) loaded from the disk cache, %d compiled in this process; resident %.1f MB",
+            hits, compiled, loop.startup["rss_mb_warm"])
         if options.realtime:
             report = configure_realtime(priority=options.priority, cpu=options.cpu)
             if not report.fifo:
