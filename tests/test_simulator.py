@@ -241,6 +241,35 @@ def test_bad_options_and_commands_are_refused():
         sim.reset([0.1, 0.1, 0.1], pose=(0.45, 0.0, 0.0))
 
 
+def test_every_command_layout_gives_the_same_run():
+    """step calls its kernel without numba's type dispatch: lists, float32, strided, byte-swapped,
+    read-only and integer commands must be converted, giving exactly the contiguous float64 run."""
+    volts = HOLD + np.array([0.3, -0.2, 0.1])
+    strided = np.repeat(volts, 2)[::2]
+    readonly = volts.copy()
+    readonly.setflags(write=False)
+    layouts = [list(volts), volts.astype(np.float32).astype(np.float64), strided,
+               volts.astype(">f8"), readonly, volts.reshape(3, 1)[:, 0]]
+    ref = VirtualRobot(PARAMS, encoder_offsets=(0, 0, 0))
+    for _ in range(50):
+        ref.step(volts, DT)
+    for cmd in layouts:
+        sim = VirtualRobot(PARAMS, encoder_offsets=(0, 0, 0))
+        for _ in range(50):
+            sim.step(cmd, DT)
+        np.testing.assert_array_equal(sim.true_state.sliders, ref.true_state.sliders)
+        np.testing.assert_array_equal(sim.read_encoders(), ref.read_encoders())
+    f32 = VirtualRobot(PARAMS, encoder_offsets=(0, 0, 0))
+    f32.step(volts.astype(np.float32), DT)  # converted, not reinterpreted
+    assert np.all(np.isfinite(f32.true_state.sliders_dot)) and np.abs(f32.true_state.sliders_dot).max() < 1.0
+    z, ref0 = VirtualRobot(PARAMS), VirtualRobot(PARAMS)
+    z.step(np.zeros(3, dtype=np.int64), np.float64(DT))  # integer volts, numpy-scalar period
+    ref0.step(np.zeros(3), DT)
+    np.testing.assert_array_equal(z.read_encoders(), ref0.read_encoders())
+    with pytest.raises(DynamicsError, match=r"volts must be 3 commands \[V\]"):
+        z.step(np.zeros((1, 3)), DT)
+
+
 def test_leaving_the_assembly_region_is_reported_and_the_state_kept():
     """Driving the sliders apart until the rods cannot reach raises, leaving the last valid state."""
     sim = VirtualRobot(PARAMS, friction=False, end_stops=False)

@@ -178,10 +178,18 @@ def _release(x: np.ndarray, sp: np.ndarray, hold: np.ndarray) -> bool:
     return True
 
 
+# The kernels of the period run without numba's reference counting (_nrt=False): every
+# array here is owned by the caller and outlives the call, and nothing is allocated, yet
+# each slice and each array argument of an inlined helper costs an NRT_incref/NRT_decref
+# call pair (an atomic each): measured, that bookkeeping took more than half of a
+# derivative evaluation (543 -> 227 ns; the warm FK check alone 116 -> 10 ns). Without the
+# runtime, an allocation here would fail to compile rather than leak.
+_NO_NRT = dict(_JIT, _nrt=False)
+
 # Fused multiply-adds and reassociation in the substep (the evaluation is inlined into it):
 # rounding-level changes only, far below the FK tolerance and the energy budget. No
 # nnan/ninf: the non-finite checks of the FK and the solve must keep working.
-_FAST = dict(_JIT, fastmath={"contract", "nsz", "reassoc", "arcp"})
+_FAST = dict(_JIT, fastmath={"contract", "nsz", "reassoc", "arcp"}, _nrt=False)
 
 
 @njit(**_FAST)
@@ -274,7 +282,7 @@ def _moving_contact(x: np.ndarray, sp: np.ndarray, m: int) -> bool:
     return False
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _substep(x: np.ndarray, h: float, sp: np.ndarray, phi: np.ndarray, kin: np.ndarray,
              vel: np.ndarray, acc: np.ndarray, mm: np.ndarray, rk: np.ndarray) -> int:
     """RK4 over h, then the slip-to-stick transitions of the sliders whose velocity reversed."""
@@ -291,7 +299,7 @@ def _substep(x: np.ndarray, h: float, sp: np.ndarray, phi: np.ndarray, kin: np.n
     return 0
 
 
-@njit(**_JIT)
+@njit(**_NO_NRT)
 def _refined(x: np.ndarray, h: float, sp: np.ndarray, phi: np.ndarray, kin: np.ndarray,
              vel: np.ndarray, acc: np.ndarray, mm: np.ndarray, rk: np.ndarray,
              saved: np.ndarray) -> int:
@@ -319,15 +327,18 @@ I_COUNTS, I_OFFSETS, I_MASK = 0, 3, 6
 NI = 7
 
 
-@njit(**_JIT)
+@njit(**_NO_NRT)
 def step(x: np.ndarray, sp: np.ndarray, phi: np.ndarray, kin: np.ndarray, vel: np.ndarray,
          acc: np.ndarray, mm: np.ndarray, rk: np.ndarray, saved: np.ndarray, iw: np.ndarray,
          volts: np.ndarray, noise: np.ndarray, dt: float) -> int:
     """One control period (:func:`_period`); on failure x is restored to the period start.
 
     The work blocks come first so that the Python side binds them once (functools.partial);
-    every array argument costs dispatch time, hence the int64 block iw (counts, offsets,
-    mask) and the backup of x in saved[2] instead of a copy on the Python side.
+    every array argument costs call time, hence the int64 block iw (counts, offsets,
+    mask) and the backup of x in saved[2] instead of a copy on the Python side. _period,
+    _substep and the encoders are inlined here (a call between compiled functions passes
+    each array as a multi-word struct), leaving one compiled call a substep: _rk4, kept
+    apart for its fastmath flags, which must not reach the DAC rounding or the encoders.
     """
     for i in range(NX):
         saved[2, i] = x[i]
@@ -339,7 +350,7 @@ def step(x: np.ndarray, sp: np.ndarray, phi: np.ndarray, kin: np.ndarray, vel: n
     return st
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _period(x: np.ndarray, sp: np.ndarray, phi: np.ndarray, volts: np.ndarray, noise: np.ndarray,
             dt: float, kin: np.ndarray, vel: np.ndarray, acc: np.ndarray, mm: np.ndarray,
             rk: np.ndarray, saved: np.ndarray, counts: np.ndarray, offsets: np.ndarray,
@@ -381,14 +392,21 @@ def _period(x: np.ndarray, sp: np.ndarray, phi: np.ndarray, volts: np.ndarray, n
                 return st
     # No FK at the end state: the next period's first evaluation solves it (and a state
     # that cannot be assembled is reported there, before anything is integrated).
-    encoders(x, sp, noise, counts, offsets, mask)
+    _encoders(x, sp, noise, counts, offsets, mask)
     return STEP_OK
+
+
+@njit(**_INLINE)
+def _encoders(x: np.ndarray, sp: np.ndarray, noise: np.ndarray, counts: np.ndarray,
+              offsets: np.ndarray, mask: np.int64) -> None:
+    """Raw counter values: offset + floor(s·counts_per_metre (+ noise)), wrapped to the counter width."""
+    for i in range(3):
+        c = math.floor(x[X_S + i] * sp[SP_CPM] + sp[SP_ENC_NOISE] * noise[6 + i])
+        counts[i] = (offsets[i] + np.int64(c)) & mask
 
 
 @njit(**_JIT)
 def encoders(x: np.ndarray, sp: np.ndarray, noise: np.ndarray, counts: np.ndarray,
              offsets: np.ndarray, mask: np.int64) -> None:
-    """Raw counter values: offset + floor(s·counts_per_metre (+ noise)), wrapped to the counter width."""
-    for i in range(3):
-        c = math.floor(x[X_S + i] * sp[SP_CPM] + sp[SP_ENC_NOISE] * noise[6 + i])
-        counts[i] = (offsets[i] + np.int64(c)) & mask
+    """:func:`_encoders` on its own (power-up reading)."""
+    _encoders(x, sp, noise, counts, offsets, mask)

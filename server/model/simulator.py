@@ -12,8 +12,11 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -30,6 +33,21 @@ __all__ = ["SimState", "VirtualRobot"]
 Array = npt.NDArray[np.float64]
 
 _NOISE_BLOCK = 4096  # control periods of pre-drawn normals (one RNG call per block)
+_F64 = np.dtype(np.float64)
+
+
+def _compiled(kernel: Any, *args: Any) -> Callable[..., Any]:
+    """The machine-code entry point of a numba kernel for the types of ``args``.
+
+    Calling a numba dispatcher resolves the type of every argument and looks up the
+    matching compiled version on each call: ~0.75 us for the 13 arguments of the period
+    kernel, more than a tenth of the whole period. The entry point skips that (it only
+    unboxes), so callers must pass exactly these types (same dtypes, dimensions and
+    contiguity). Compiles, or loads from the disk cache, on first use.
+    """
+    sig = tuple(numba.typeof(a) for a in args)
+    kernel.compile(sig)
+    return kernel.get_overload(sig)  # type: ignore[no-any-return]
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,8 +169,12 @@ class VirtualRobot:
         self._counts = self._iw[SK.I_COUNTS:SK.I_COUNTS + 3]
         self._offsets = self._iw[SK.I_OFFSETS:SK.I_OFFSETS + 3]
         self._wide = bits == 64
+        self._quiet = np.zeros(9)  # the noise row of a noiseless period
         # The per-period kernel with the work blocks bound (they are only changed in place).
-        self._kernel = functools.partial(SK.step, self._x, self._sp, self._phi, self._kin, self._vel,
+        self._kernel = functools.partial(_compiled(SK.step, self._x, self._sp, self._phi, self._kin,
+                                                   self._vel, self._acc, self._mm, self._rk,
+                                                   self._scratch, self._iw, self._quiet, self._quiet, 0.0),
+                                         self._x, self._sp, self._phi, self._kin, self._vel,
                                          self._acc, self._mm, self._rk, self._scratch, self._iw)
         self.reset()
 
@@ -240,10 +262,15 @@ class VirtualRobot:
             DynamicsError: a bad period, or the mechanism left its assembly region (then the
                 state is left at the start of the period).
         """
-        v = volts if isinstance(volts, np.ndarray) and volts.dtype == np.float64 else np.asarray(volts, dtype=np.float64)
-        if v.shape != (3,):
-            raise DynamicsError(f"volts must be 3 commands [V], got shape {v.shape}")
-        if not (dt_control > 0.0 and dt_control <= 1.0):
+        v = volts
+        # The compiled kernel is called without numba's type dispatch (see _compiled), so
+        # anything but a contiguous float64 array of 3 is converted first; the common case
+        # is only checked (each check here costs as much as a few hundred flops).
+        if not (type(v) is np.ndarray and v.dtype is _F64 and v.shape == (3,) and v.strides == (8,)):
+            v = np.array(volts, dtype=np.float64)  # a fresh contiguous copy
+            if v.shape != (3,):
+                raise DynamicsError(f"volts must be 3 commands [V], got shape {v.shape}")
+        if not (0.0 < dt_control <= 1.0):
             raise DynamicsError(f"dt_control must be in (0, 1] [s], got {dt_control!r}")
         if self._noisy:
             if self._noise_row >= _NOISE_BLOCK:
@@ -252,7 +279,7 @@ class VirtualRobot:
             noise = self._noise[self._noise_row]
             self._noise_row += 1
         else:
-            noise = self._noise[0]
+            noise = self._quiet
         if self._kernel(v, noise, float(dt_control)):
             x = self._x  # the kernel restored the state of the period start
             s = x[SK.X_S:SK.X_S + 3]
