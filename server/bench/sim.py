@@ -4,7 +4,8 @@ The virtual robot follows a multi-axis slider sine about home (inverse-dynamics 
 plus a PD on the encoders, computed in Python) with the full drive chain (DAC, amplifier,
 stick–slip friction, end stops, encoders read every period); MuJoCo steps the same robot
 (soft loop closure, no drive model) at 1 ms under the same law, in the same run. Only the
-simulators are timed (step + read_encoders; mj_step), not the control law.
+simulators are timed (step + read_encoders; mj_step), not the control law. The two engines
+run in alternating rounds (3 by default) and each is reported by its median round.
 """
 
 from __future__ import annotations
@@ -104,10 +105,27 @@ def _mujoco(robot: Robot, forces: np.ndarray, dt: float) -> dict[str, Any] | Non
             "closure_error_m": closure, "version": mujoco.__version__}
 
 
-def run(robot: Robot, *, seconds: float = 10.0, n: int = 20000) -> dict[str, Any]:
+def _median_round(results: list[Any], rate: Any) -> Any:
+    """The round with the median rate (the lower middle one for an even count)."""
+    return sorted(results, key=rate)[(len(results) - 1) // 2]
+
+
+def run(robot: Robot, *, seconds: float = 10.0, n: int = 20000, rounds: int = 3) -> dict[str, Any]:
+    """Both simulators over ``rounds`` alternating rounds, each reported by its median round.
+
+    Alternating the engines and taking each one's median round means a burst of load from
+    other processes on the machine slows one round of each, not one engine's whole run.
+    """
     dt = robot.params.control.period
     forces, volts = feedforward(robot, seconds, 1.0 / dt)
-    rate, per_step = _ours(robot, forces, dt)
+    ours: list[tuple[float, Stats]] = []
+    theirs: list[dict[str, Any]] = []
+    for _ in range(max(1, rounds)):
+        ours.append(_ours(robot, forces, dt))
+        mj_round = _mujoco(robot, forces, dt)
+        if mj_round is not None:
+            theirs.append(mj_round)
+    rate, per_step = _median_round(ours, lambda r: r[0])
     model = robot.dynamics
     rng = np.random.default_rng(0)
     s0 = np.asarray(robot.home.sliders)
@@ -125,12 +143,12 @@ def run(robot: Robot, *, seconds: float = 10.0, n: int = 20000) -> dict[str, Any
         "terms": lambda k: model.terms(states[k % 256], sds[k % 256]),
     }
     out: dict[str, Any] = {
-        "control_rate_hz": 1.0 / dt, "seconds": seconds,
+        "control_rate_hz": 1.0 / dt, "seconds": seconds, "rounds": len(ours),
         "sim_seconds_per_wall_second": rate, "sim_step_with_encoders": per_step.as_dict(),
         "calls": {name: time_calls(fn, n).as_dict() for name, fn in calls.items()},
     }
-    mj = _mujoco(robot, forces, dt)
-    if mj is not None:
+    if theirs:
+        mj = _median_round(theirs, lambda r: r["sim_seconds_per_wall_second"])
         out["mujoco"] = mj
         out["ratio_ours_to_mujoco"] = rate / mj["sim_seconds_per_wall_second"]
     return out
@@ -139,7 +157,8 @@ def run(robot: Robot, *, seconds: float = 10.0, n: int = 20000) -> dict[str, Any
 def report(r: dict[str, Any]) -> str:
     lines = [
         f"virtual robot at {r['control_rate_hz']:g} Hz (full drive chain, encoders read): "
-        f"{r['sim_seconds_per_wall_second']:8.1f} x real time over {r['seconds']:g} s",
+        f"{r['sim_seconds_per_wall_second']:8.1f} x real time over {r['seconds']:g} s "
+        f"(median of {r.get('rounds', 1)} rounds alternating with MuJoCo's)",
         Stats(**r["sim_step_with_encoders"]).line("  step + read_encoders (per period)"),
     ]
     for name, st in r["calls"].items():
