@@ -100,7 +100,9 @@ def test_snapshot_is_never_torn_under_concurrent_writes(name, seed):
         for p in procs:
             p.join(timeout=30)
         assert all(p.exitcode == 0 for p in procs)
-    assert reads > 1000 and torn == 0
+    # The read count only shows the reader really overlapped the writer; on a loaded 2-core
+    # machine it varies a lot, so the bound is low. The property is torn == 0.
+    assert reads > 100 and torn == 0
 
 
 def test_torn_copies_are_detectable_without_the_lock(name):
