@@ -87,6 +87,11 @@ class _FakeLibc:
     def __init__(self, onfault_ok: bool) -> None:
         self.onfault_ok = onfault_ok
         self.calls: list[int] = []
+        self.mallopt_calls: list[tuple[int, int]] = []
+
+    def mallopt(self, param: int, value: int) -> int:
+        self.mallopt_calls.append((param, value))
+        return 1
 
     def mlockall(self, flags: int) -> int:
         self.calls.append(flags)
@@ -111,3 +116,5 @@ def test_memory_is_locked_on_fault_with_a_clean_fallback(monkeypatch, onfault_ok
     assert libc.calls == ([1 | 2 | 4] if onfault_ok else [1 | 2 | 4, 1 | 2])
     note = next(n for n in report.notes if "mlockall" in n)
     assert ("MCL_ONFAULT)" in note) if onfault_ok else ("MCL_ONFAULT refused" in note)
+    # fixed malloc thresholds (no dynamic raise): large freed blocks go back to the OS
+    assert libc.mallopt_calls == [(-3, realtime.MMAP_THRESHOLD), (-1, 2 * realtime.MMAP_THRESHOLD)]

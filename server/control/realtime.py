@@ -19,6 +19,9 @@ log = logging.getLogger("prs3.realtime")
 
 _MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
 _EINVAL = 22
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+MMAP_THRESHOLD = 128 * 1024
+"""Blocks at least this large [bytes] get their own mapping, returned to the OS when freed."""
 
 
 @dataclass(frozen=True)
@@ -85,6 +88,17 @@ def configure_realtime(*, priority: int = 80, cpu: int | None = None, lock_memor
                 notes.append(f"mlockall refused (errno {ctypes.get_errno()})")
         except OSError as exc:
             notes.append(f"mlockall unavailable ({exc})")
+    if lock_memory:
+        # glibc raises its mmap threshold each time a large block is freed, so that later large
+        # blocks (a trajectory's arrays, the pickle it came in) land in the heap, whose top is
+        # kept: resident memory creeps up to a few times the largest trajectory and stays there.
+        # Fixed thresholds give each large block its own mapping, unmapped when it is freed.
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+            if libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD) and libc.mallopt(_M_TRIM_THRESHOLD, 2 * MMAP_THRESHOLD):
+                notes.append(f"malloc: blocks >= {MMAP_THRESHOLD // 1024} KiB mapped on their own and unmapped when freed")
+        except (OSError, AttributeError):
+            pass
     if disable_gc:
         gc.collect()
         gc.freeze()
