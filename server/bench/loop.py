@@ -11,7 +11,13 @@ In one run, each for ``seconds``:
 
 Jitter and compute come from the loop's own history records (``late``, ``compute``), so
 every period counts; the per-stage breakdown is the loop's cumulative histogram. The
-control process's resident memory is read from /proc at the start and the end.
+control process's resident memory is read from /proc at the start, every half second
+(its maximum) and at the end.
+
+The front end (this process: its recorder, snapshot reader and heartbeat threads) is pinned
+to the CPUs the loop is not pinned to, as a deployment would do: the loop owns its CPU.
+A fault during a phase (a safety limit tripping) is counted with its cause and recovered
+from (reset, home, enable), so that the rest of the phase still measures a working loop.
 """
 
 from __future__ import annotations
@@ -62,14 +68,33 @@ def _rss_mb(pid: int) -> float:
     return math.nan
 
 
+def _pin_front_end(loop_pid: int) -> list[int]:
+    """Pin every thread of this process to the CPUs other than the loop's; the CPUs used."""
+    try:
+        loop_cpus = os.sched_getaffinity(loop_pid)
+        others = set(os.sched_getaffinity(0)) - set(loop_cpus)
+        if not others:
+            return sorted(os.sched_getaffinity(0))
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                os.sched_setaffinity(int(tid), others)
+            except OSError:
+                pass
+        return sorted(others)
+    except (OSError, AttributeError):
+        return []
+
+
 class _Phase:
     """Drains the history (into a list of late/compute arrays) and keeps a trajectory running."""
 
-    def __init__(self, client: Any, trajectory: Any) -> None:
+    def __init__(self, client: Any, trajectory: Any, rss: list[float] | None = None) -> None:
         self.client, self.trajectory = client, trajectory
         self.late: list[np.ndarray] = []
         self.compute: list[np.ndarray] = []
         self.overruns = [None, None]
+        self.faults: list[str] = []
+        self.rss = rss if rss is not None else []
 
     def take(self, records: np.ndarray) -> None:
         if len(records):
@@ -82,8 +107,14 @@ class _Phase:
     def keep_moving(self) -> None:
         from server.control.safety import SafetyState
 
-        if self.client.safety_state() is SafetyState.READY:
-            self.client.run_trajectory(self.trajectory, "bench sine")
+        c = self.client
+        self.rss.append(_rss_mb(c.state.owner_pid))
+        state = c.safety_state()
+        if state is SafetyState.READY:
+            c.run_trajectory(self.trajectory, "bench sine")
+        elif state in (SafetyState.FAULT, SafetyState.ESTOP):
+            self.faults.append(str(c.status()["cause"]))
+            self.faults.extend(_to_ready(c))
 
     def figures(self, prefix: str) -> dict[str, float]:
         late = np.concatenate(self.late) if self.late else np.zeros(0)
@@ -94,7 +125,29 @@ class _Phase:
             out[f"{prefix}compute_p99_us"] = float(np.percentile(comp, 99))
             out[f"{prefix}compute_max_us"] = float(comp.max())
         out[f"{prefix}overruns"] = (self.overruns[1] or 0) - (self.overruns[0] or 0)
+        out[f"{prefix}faults"] = list(self.faults)
         return out
+
+
+def _to_ready(client: Any, attempts: int = 3) -> list[str]:
+    """Reset if latched, home at the parked pose, enable, slider move to home; retried when a
+    limit trips on the way (a long VM stall mid-move). The causes of those trips."""
+    from server.control.safety import SafetyState
+
+    causes: list[str] = []
+    for _ in range(attempts):
+        if client.safety_state() in (SafetyState.FAULT, SafetyState.ESTOP):
+            time.sleep(1.5)  # 0 V: the platform sinks onto its stops, where homing expects it
+            client.reset()
+        client.home()
+        client.enable()
+        client.move_sliders(client.robot.home.sliders, duration=0.5, max_speed=0.1)
+        try:
+            client.wait_state("ready", 20)
+            return causes
+        except TimeoutError:
+            causes.append(str(client.status()["cause"]))
+    raise RuntimeError(f"the loop did not reach ready at home: {', '.join(causes)}")
 
 
 def _quiet(phase: _Phase, seconds: float) -> None:
@@ -152,26 +205,30 @@ def run(robot: Robot, *, seconds: float = 60.0) -> dict[str, Any]:
     client = LoopClient.start(LoopOptions(name=f"prs3_bench_{os.getpid()}", heartbeat_timeout=5.0), robot=robot)
     try:
         pid = client.state.owner_pid
-        client.home()
-        client.enable()
-        client.move_sliders(robot.home.sliders, duration=0.5, max_speed=0.1)
-        client.wait_state("ready", 20)
+        out["front_end_cpus"] = _pin_front_end(pid)
+        out["loop_cpus"] = sorted(os.sched_getaffinity(pid))
+        out["setup_faults"] = _to_ready(client)
         sine = Sine((robot.params.geometry.home_heave, 0.0, 0.0), "heave", 0.01, 0.5, cycles=5, fade=1.0)
         out["rss_start_mb"] = _rss_mb(pid)
-        quiet = _Phase(client, sine)
+        rss = [out["rss_start_mb"]]
+        quiet = _Phase(client, sine, rss)
         _quiet(quiet, seconds)
         with tempfile.TemporaryDirectory() as tmp:
-            busy = _Phase(client, sine)
+            busy = _Phase(client, sine, rss)
             out.update(_busy(busy, seconds, Path(tmp) / "bench.parquet"))
         out["rss_end_mb"] = _rss_mb(pid)
+        out["rss_max_mb"] = max(rss + [out["rss_end_mb"]])
         out["rss_growth_mb"] = out["rss_end_mb"] - out["rss_start_mb"]
+        out["rss_ok"] = bool(out["rss_growth_mb"] < 5.0 and out["rss_max_mb"] < 200.0)
         out.update(quiet.figures("quiet_"))
         out.update(busy.figures("busy_"))
         both = _Phase(client, sine)
         both.late, both.compute = quiet.late + busy.late, quiet.compute + busy.compute
         both.overruns = [quiet.overruns[0], busy.overruns[1]]
+        both.faults = quiet.faults + busy.faults
         out.update(both.figures(""))
         status = client.status()
+        out["numba_compiled_in_loop"] = status["startup"].get("numba_compiled")
         out["stages_us"] = {k: v for k, v in status["timing"].items() if k.split("_")[0] not in
                             ("jitter", "late", "cycles", "overruns")}
         out["final_state"] = status["state"]
@@ -189,7 +246,8 @@ def report(r: dict[str, Any]) -> str:
 
     lines = [f"control loop at {1.0 / r['period_s']:g} Hz, {r['seconds']:g} s per phase; "
              f"load average {r['load_average_start'][0]:.2f} -> {r['load_average_end'][0]:.2f}",
-             "real-time settings: " + "; ".join(r["realtime"]),
+             "real-time settings: " + "; ".join(r["realtime"]) +
+             f"; loop on CPU {r.get('loop_cpus')}, front end on CPU {r.get('front_end_cpus')}",
              line("bare timer loop", "bare_") + f"  overruns {r['bare_overruns']}",
              line("loop, quiet front end", "quiet_") + f"  overruns {r['quiet_overruns']}",
              line("loop, busy front end", "busy_") + f"  overruns {r['busy_overruns']}",
@@ -201,6 +259,11 @@ def report(r: dict[str, Any]) -> str:
                  for s in ("read", "estimate", "control", "safety", "write", "publish", "commands", "total")),
              f"busy front end: {r['snapshot_reads']} snapshot reads, {r['recorded_samples']} samples recorded, "
              f"{r['recorded_lost']} lost, {r['recorded_gaps']} gaps",
+             "faults during the phases: " + (", ".join(r["faults"]) if r["faults"] else "none") +
+             f" (quiet {len(r['quiet_faults'])}, busy {len(r['busy_faults'])}; each reset and re-homed); "
+             f"during set-up: {', '.join(r['setup_faults']) or 'none'}",
              f"control process RSS: {r['rss_start_mb']:.1f} MB at start, {r['rss_end_mb']:.1f} MB at end "
-             f"(growth {r['rss_growth_mb']:+.2f} MB); final state {r['final_state']}"]
+             f"(growth {r['rss_growth_mb']:+.2f} MB), max {r['rss_max_mb']:.1f} MB; target growth < 5 MB and "
+             f"< 200 MB: {'met' if r['rss_ok'] else 'NOT met'}; kernels compiled in the loop: "
+             f"{r['numba_compiled_in_loop']}; final state {r['final_state']}"]
     return "\n".join(lines)
