@@ -16,6 +16,9 @@ control process's resident memory is read from /proc at the start, every half se
 
 The front end (this process: its recorder, snapshot reader and heartbeat threads) is pinned
 to the CPUs the loop is not pinned to, as a deployment would do: the loop owns its CPU.
+Each phase also reports the hypervisor's steal time on the loop's CPU (/proc/stat): on a
+virtual machine the periods late by milliseconds come with it, and it varies from one
+phase to the next, so compare late counts with it in view (and run the benchmark twice).
 A fault during a phase (a safety limit tripping) is counted with its cause and recovered
 from (reset, home, enable), so that the rest of the phase still measures a working loop.
 """
@@ -66,6 +69,25 @@ def _rss_mb(pid: int) -> float:
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024.0
     return math.nan
+
+
+def _steal_ms() -> dict[int, float]:
+    """Time the hypervisor took each CPU away so far (/proc/stat "steal") [ms]; {} off Linux."""
+    try:
+        hz = os.sysconf("SC_CLK_TCK")
+        out = {}
+        for line in Path("/proc/stat").read_text().splitlines():
+            f = line.split()
+            if f[0].startswith("cpu") and f[0] != "cpu" and len(f) > 8:
+                out[int(f[0][3:])] = int(f[8]) * 1000.0 / hz
+        return out
+    except (OSError, ValueError, IndexError):
+        return {}
+
+
+def _steal_since(before: dict[int, float], cpu: int) -> float:
+    after = _steal_ms()
+    return after.get(cpu, math.nan) - before.get(cpu, math.nan)
 
 
 def _pin_front_end(loop_pid: int) -> list[int]:
@@ -196,11 +218,15 @@ def run(robot: Robot, *, seconds: float = 60.0) -> dict[str, Any]:
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
     bare = ctx.Process(target=_bare, args=(seconds, period, q))
+    steal0 = _steal_ms()
     bare.start()
     bare_out = q.get()
+    rt_cpu = max(os.sched_getaffinity(0))  # where configure_realtime pins (the last CPU)
+    bare_steal = _steal_since(steal0, rt_cpu)
     bare.join()
     out: dict[str, Any] = {"seconds": seconds, "period_s": period, "load_average_start": list(os.getloadavg())}
     out.update({f"bare_{k}": v for k, v in bare_out.items() if k != "realtime"})
+    out["bare_steal_ms"] = bare_steal
     out["realtime"] = bare_out["realtime"]
     client = LoopClient.start(LoopOptions(name=f"prs3_bench_{os.getpid()}", heartbeat_timeout=5.0), robot=robot)
     try:
@@ -212,10 +238,15 @@ def run(robot: Robot, *, seconds: float = 60.0) -> dict[str, Any]:
         out["rss_start_mb"] = _rss_mb(pid)
         rss = [out["rss_start_mb"]]
         quiet = _Phase(client, sine, rss)
+        loop_cpu = max(out["loop_cpus"])
+        steal0 = _steal_ms()
         _quiet(quiet, seconds)
+        out["quiet_steal_ms"] = _steal_since(steal0, loop_cpu)
         with tempfile.TemporaryDirectory() as tmp:
             busy = _Phase(client, sine, rss)
+            steal0 = _steal_ms()
             out.update(_busy(busy, seconds, Path(tmp) / "bench.parquet"))
+            out["busy_steal_ms"] = _steal_since(steal0, loop_cpu)
         out["rss_end_mb"] = _rss_mb(pid)
         out["rss_max_mb"] = max(rss + [out["rss_end_mb"]])
         out["rss_growth_mb"] = out["rss_end_mb"] - out["rss_start_mb"]
@@ -244,16 +275,21 @@ def report(r: dict[str, Any]) -> str:
                 f"max {r[p + 'jitter_max_us']:8.1f} us  late>2ms {r[p + 'late_over_2ms']:5d} "
                 f"of {r[p + 'cycles']} ({100.0 * r[p + 'late_over_2ms'] / max(r[p + 'cycles'], 1):.3f}%)")
 
+    def steal(p: str) -> str:
+        v = r.get(p + "steal_ms", math.nan)
+        return f"  steal {v:.0f} ms" if math.isfinite(v) else ""
+
     lines = [f"control loop at {1.0 / r['period_s']:g} Hz, {r['seconds']:g} s per phase; "
              f"load average {r['load_average_start'][0]:.2f} -> {r['load_average_end'][0]:.2f}",
              "real-time settings: " + "; ".join(r["realtime"]) +
              f"; loop on CPU {r.get('loop_cpus')}, front end on CPU {r.get('front_end_cpus')}",
-             line("bare timer loop", "bare_") + f"  overruns {r['bare_overruns']}",
-             line("loop, quiet front end", "quiet_") + f"  overruns {r['quiet_overruns']}",
-             line("loop, busy front end", "busy_") + f"  overruns {r['busy_overruns']}",
+             line("bare timer loop", "bare_") + f"  overruns {r['bare_overruns']}" + steal("bare_"),
+             line("loop, quiet front end", "quiet_") + f"  overruns {r['quiet_overruns']}" + steal("quiet_"),
+             line("loop, busy front end", "busy_") + f"  overruns {r['busy_overruns']}" + steal("busy_"),
              line("loop, both phases", "") + f"  overruns {r['overruns']}",
              f"compute per cycle (read..publish): p50 {r['compute_p50_us']:.1f} us  p99 {r['compute_p99_us']:.1f} us  "
-             f"max {r['compute_max_us']:.1f} us",
+             f"max {r['compute_max_us']:.1f} us   (steal: time the hypervisor took the loop's CPU away "
+             f"during the phase)",
              "per stage p50/p99 [us]: " + ", ".join(
                  f"{s} {r['stages_us'][s + '_p50_us']:g}/{r['stages_us'][s + '_p99_us']:g}"
                  for s in ("read", "estimate", "control", "safety", "write", "publish", "commands", "total")),
