@@ -366,3 +366,53 @@ def test_injected_encoder_jump_faults_in_the_same_period():
     assert np.all(loop.hw.output == 0.0)
     ok(loop.submit(InjectFault(fault="none")))
     assert "_read_counts" not in vars(loop.hw)
+
+
+def test_a_front_end_that_never_reads_its_answers_cannot_block_the_drain():
+    """Thousands of commands whose answers are never read: the drain (in the loop's cycle) never
+    waits on the full socket; it drops that connection, and another front end is still served."""
+    import threading
+    from multiprocessing.connection import Client
+
+    from server.control._link import CommandClient, CommandServer, socket_path
+
+    name = f"prs3_test_flood_{os.getpid()}"
+    server = CommandServer(name)
+    try:
+        flood = Client(str(socket_path(name)), family="AF_UNIX")
+        for i in range(3000):
+            flood.send(C.Heartbeat(t=0.0, id=i + 1))
+        handled = [0]
+
+        def drain() -> None:
+            import time
+
+            deadline = time.monotonic() + 10.0
+            while handled[0] < 3000 and time.monotonic() < deadline:
+                handled[0] += server.drain(lambda c: None)
+
+        th = threading.Thread(target=drain, daemon=True)
+        th.start()
+        th.join(15.0)
+        assert not th.is_alive(), f"drain blocked after {handled[0]} answers"
+        assert handled[0] == 3000 and server.dropped == 1
+        with pytest.raises(EOFError):
+            while True:
+                flood.recv()  # the answers that fitted, then the hang-up
+        other = CommandClient(name, timeout=5.0)
+        stop = threading.Event()
+
+        def serve() -> None:
+            while not stop.wait(0.001):
+                server.drain(lambda c: None)
+
+        th = threading.Thread(target=serve, daemon=True)
+        th.start()
+        try:
+            assert other.request(C.Heartbeat(t=0.0, id=1)).accepted
+        finally:
+            stop.set()
+            th.join()
+            other.close()
+    finally:
+        server.close()

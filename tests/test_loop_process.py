@@ -226,3 +226,26 @@ def test_front_end_killed_loop_parks_and_a_new_front_end_reattaches(client):
     finally:
         proc.kill()
         client.pause_heartbeat(False)
+
+
+def _sched(pid: int, tid: int) -> tuple[int, int]:
+    """(policy, real-time priority) of a thread, from /proc."""
+    fields = open(f"/proc/{pid}/task/{tid}/stat").read().rsplit(")", 1)[1].split()
+    return int(fields[38]), int(fields[37])
+
+
+def test_command_threads_run_below_the_loop_on_its_cpu(client):
+    """Where SCHED_FIFO is granted, the loop process's command threads are FIFO one priority below the
+    loop thread and pinned to its CPU: a busy front end cannot preempt one holding the GIL."""
+    pid = client.state.owner_pid
+    policy, prio = _sched(pid, pid)
+    if policy != os.SCHED_FIFO:
+        pytest.skip("real-time scheduling not granted here")
+    loop_cpus = os.sched_getaffinity(pid)
+    helpers = [int(t) for t in os.listdir(f"/proc/{pid}/task") if int(t) != pid]
+    names = {t: open(f"/proc/{pid}/task/{t}/comm").read().strip() for t in helpers}
+    commands = [t for t in helpers if names[t].startswith("prs3-")]
+    assert commands, names
+    for t in commands:
+        assert _sched(pid, t) == (os.SCHED_FIFO, prio - 1), names[t]
+        assert os.sched_getaffinity(t) == loop_cpus, names[t]

@@ -6,12 +6,19 @@ the shared state's name (in a directory only this user may enter); any front end
 by that name. On the loop side a thread accepts connections and one thread per connection
 blocks in ``recv`` (releasing the GIL) and queues what arrives; the loop drains that queue
 between cycles without blocking and answers on the connection the command came from.
+
+Answering never blocks either: a front end that sends commands but does not read the
+answers fills its socket's buffer (a few hundred answers), after which a plain ``send``
+would wait for it, and so would the loop. The loop only sends when the socket has room
+(poll, zero timeout); otherwise it drops that front end's connection (it can reconnect).
 """
 
 from __future__ import annotations
 
 import os
 import queue
+import select
+import socket
 import tempfile
 import threading
 from multiprocessing.connection import Client, Connection, Listener
@@ -48,9 +55,31 @@ class CommandServer:
         self._queue: queue.SimpleQueue[tuple[Any, Connection]] = queue.SimpleQueue()
         self._closed = False
         self._conns: list[Connection] = []
+        self.dropped = 0
+        """Connections dropped because their front end did not read its answers."""
+        self._policy: tuple[int, set[int]] | None = None
+        self._tids: set[int] = set()
         threading.Thread(target=self._accept, name="prs3-accept", daemon=True).start()
 
+    def set_thread_policy(self, priority: int, cpus: set[int]) -> bool:
+        """Run the accept and receiving threads (now and later ones) under SCHED_FIFO ``priority``
+        on ``cpus``: the loop's CPU, one priority below it. They hold the GIL while they unpickle
+        a command (~0.5 ms for a 10 s trajectory); as ordinary threads on the front end's CPU a
+        busy front end could preempt them mid-way, and the loop would wait for the GIL that long.
+        At a real-time priority below the loop's they only run while it sleeps and nothing else
+        can interrupt them. True when the OS granted it."""
+        self._policy = (int(priority), set(cpus))
+        return all([_apply_policy(tid, *self._policy) for tid in list(self._tids)])
+
+    def _enter(self) -> None:
+        _name_os_thread(threading.current_thread().name)
+        tid = threading.get_native_id()
+        self._tids.add(tid)
+        if self._policy is not None:
+            _apply_policy(tid, *self._policy)
+
     def _accept(self) -> None:
+        self._enter()
         while not self._closed:
             try:
                 conn = self._listener.accept()
@@ -60,6 +89,13 @@ class CommandServer:
             threading.Thread(target=self._receive, args=(conn,), name="prs3-commands", daemon=True).start()
 
     def _receive(self, conn: Connection) -> None:
+        self._enter()
+        try:
+            self._receive_until_closed(conn)
+        finally:
+            self._tids.discard(threading.get_native_id())
+
+    def _receive_until_closed(self, conn: Connection) -> None:
         while True:
             try:
                 item = conn.recv()
@@ -73,6 +109,7 @@ class CommandServer:
             self._conns.remove(conn)
         except ValueError:
             pass
+        conn.close()  # the front end left (or was dropped): release the descriptor
 
     def drain(self, handler: Handler, max_commands: int = 16, *, prevalidated: tuple[type, ...] = ()) -> int:
         """Hand each queued command to ``handler`` and answer it; returns how many were handled.
@@ -92,8 +129,12 @@ class CommandServer:
             if not isinstance(answer, Reject):
                 answer = _answer(handler, answer)
             try:
-                conn.send(answer)
-            except (OSError, EOFError):  # the front end went away: nothing to answer
+                if _has_room(conn):
+                    conn.send(answer)
+                else:
+                    self.dropped += 1
+                    _hang_up(conn)
+            except (OSError, EOFError, ValueError):  # the front end went away: nothing to answer
                 pass
         return n
 
@@ -106,6 +147,39 @@ class CommandServer:
             self.path.unlink()
         except FileNotFoundError:
             pass
+
+
+def _name_os_thread(name: str) -> None:
+    """Give the OS thread the Python thread's name (``top -H``, /proc/<pid>/task/<tid>/comm)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
+
+
+def _apply_policy(tid: int, priority: int, cpus: set[int]) -> bool:
+    try:
+        os.sched_setaffinity(tid, cpus)
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (OSError, AttributeError, ValueError):
+        return False
+
+
+def _has_room(conn: Connection) -> bool:
+    """The socket takes an answer now without blocking (a Unix socket polls writable while at
+    least three quarters of its send buffer are free, far more than an answer needs)."""
+    poller = select.poll()
+    poller.register(conn.fileno(), select.POLLOUT)
+    return bool(poller.poll(0))
+
+
+def _hang_up(conn: Connection) -> None:
+    """Shut the connection down both ways: its receiving thread wakes with EOF and closes it."""
+    with socket.socket(fileno=os.dup(conn.fileno())) as sock:
+        sock.shutdown(socket.SHUT_RDWR)
 
 
 def _answer(handler: Handler, command: Command) -> Reply:

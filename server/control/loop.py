@@ -26,6 +26,7 @@ import logging
 import math
 import os
 import signal
+import sys
 import time
 import json
 import weakref
@@ -733,8 +734,6 @@ def _rss_mb() -> float:
 
 def numba_cache_counts() -> tuple[int, int]:
     """(kernels loaded from numba's disk cache, kernels compiled) in this process so far."""
-    import sys
-
     try:
         from numba.core.registry import CPUDispatcher
     except ImportError:  # pragma: no cover - numba is a dependency
@@ -866,6 +865,13 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
             report = configure_realtime(priority=options.priority, cpu=options.cpu)
             if not report.fifo:
                 log.warning("real-time scheduling refused: the period will jitter more (%s)", "; ".join(report.notes))
+            else:
+                helpers = max(1, options.priority - 1)
+                if server.set_thread_policy(helpers, os.sched_getaffinity(0)):
+                    log.info("realtime: command threads SCHED_FIFO priority %d on the loop's CPU", helpers)
+                # A thread waiting for the GIL asks its holder to drop it after this long (5 ms by
+                # default): the longest the loop waits on a command thread running Python code.
+                sys.setswitchinterval(2e-4)
         log.info("control loop %r running at %g Hz (pid %d)", options.name, 1.0 / loop.period, os.getpid())
         if ready is not None:
             ready.set()
