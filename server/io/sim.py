@@ -75,11 +75,14 @@ class SimHardware(HardwareInterface):
             self._applied[:] = 0.0
 
     # -- per cycle -------------------------------------------------------------------------
-    def write(self, t: float, dt: float) -> Status:
-        """Write the command, then let the plant run for ``dt`` [s] with it held."""
-        status = super().write(t, dt)
+    def read(self, t: float, dt: float) -> Status:
+        """Let the plant run for the elapsed period ``dt`` [s] with the held command, then read.
+
+        Advancing at read time by the period that really elapsed keeps the encoders' count
+        step consistent with ``dt`` even after a stall (sample and hold of the last write).
+        """
         if dt > 0.0 and self.state in (Lifecycle.INACTIVE, Lifecycle.ACTIVE):
             if not self.amplifiers_enabled:
                 self._applied[:] = 0.0
             self.plant.step(self._applied, dt)
-        return status
+        return super().read(t, dt)
