@@ -172,7 +172,8 @@ def _to_ready(client: Any, attempts: int = 3) -> list[str]:
     raise RuntimeError(f"the loop did not reach ready at home: {', '.join(causes)}")
 
 
-def _quiet(phase: _Phase, seconds: float) -> None:
+def _watch(phase: _Phase, seconds: float) -> None:
+    """Drain the history into the phase's statistics and keep the platform moving."""
     reader = phase.client.reader("latest")
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -180,6 +181,10 @@ def _quiet(phase: _Phase, seconds: float) -> None:
         phase.take(reader.drain())
         phase.keep_moving()
     phase.take(reader.drain())
+
+
+def _quiet(phase: _Phase, seconds: float) -> None:
+    _watch(phase, seconds)
 
 
 def _busy(phase: _Phase, seconds: float, path: Path) -> dict[str, int]:
@@ -195,13 +200,7 @@ def _busy(phase: _Phase, seconds: float, path: Path) -> dict[str, int]:
     thread = threading.Thread(target=hammer, daemon=True)
     with client.record(path, {"benchmark": "loop"}, poll_interval=0.001) as rec:
         thread.start()
-        reader = client.reader("latest")
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            time.sleep(0.5)
-            phase.take(reader.drain())
-            phase.keep_moving()
-        phase.take(reader.drain())
+        _watch(phase, seconds)
         stop.set()
         thread.join()
     return {"snapshot_reads": reads[0], "recorded_samples": rec.samples, "recorded_lost": rec.lost,

@@ -30,7 +30,7 @@ from scipy.ndimage import binary_dilation
 from server.control.controller import JointReference
 from server.control.registry import create_controller
 from server.control.runner import RunLog, run_closed_loop
-from server.control.trajectories import MultiSine, SineComponent, plan
+from server.control.trajectories import MultiSine, SineComponent, TaskTrajectory, plan
 from server.io.sim import SimHardware
 from server.model.drive import quantize_dac, volts_to_forces
 from server.model.dynamics import BaseParameters, DynamicModel, base_parameters, regressor_batch, standard_parameters
@@ -179,21 +179,18 @@ def _run(robot: Robot, trajectory, *, seed: int, force_noise: float, control_mod
                            start=jt.position[0])
 
 
-class _Periodic:
-    """A FourierExcitation as a task trajectory of ``periods`` periods (for planning)."""
+class _PeriodicExcitation(TaskTrajectory):
+    """``periods`` periods of a FourierExcitation as a task trajectory (for planning)."""
 
     def __init__(self, exc: FourierExcitation, periods: int) -> None:
-        from server.control.trajectories.task import TaskTrajectory
+        self._exc, self._periods = exc, periods
 
-        class _T(TaskTrajectory):
-            @property
-            def duration(self) -> float:
-                return periods * exc.period
+    @property
+    def duration(self) -> float:
+        return self._periods * self._exc.period
 
-            def _evaluate(self, t: Array) -> tuple[Array, Array, Array]:
-                return exc.sample(t)
-
-        self.trajectory = _T()
+    def _evaluate(self, t: Array) -> tuple[Array, Array, Array]:
+        return self._exc.sample(t)
 
 
 def identify(robot: Robot, *, seed: int = 0, periods: int = 12, force_noise: float = 0.01,
@@ -233,7 +230,7 @@ def identify(robot: Robot, *, seed: int = 0, periods: int = 12, force_noise: flo
                                        seed=seed, candidates=candidates, max_evaluations=max_evaluations)
     model = control_model or DynamicModel.from_params(robot.params)
     plant_params = plant or robot.params
-    log = _run(robot, _Periodic(exc, periods).trajectory, seed=seed, force_noise=force_noise,
+    log = _run(robot, _PeriodicExcitation(exc, periods), seed=seed, force_noise=force_noise,
                control_model=model, period=T, plant=plant_params)
     k, f, joint = measured_rows(robot, base, log, decimate=5)
     nominal = base.from_standard(nominal_std)
