@@ -36,3 +36,16 @@ def test_control_benchmark_times_every_law(robot):
     assert r["worst_median_us"] == max(row["median_us"] for row in r["laws"])
     text = control.report(r)
     assert "paden-panja" in text and "target" in text
+
+
+def test_supervision_benchmark_times_each_per_cycle_call(robot):
+    """bench supervision times the interface, supervisor, workspace check, jog, shm and command drain."""
+    from server.bench import supervision
+
+    r = supervision.run(robot, n=300)
+    labels = set(r["calls"])
+    assert {"hardware read+set_command+write", "supervisor.update+gate", "shm publish",
+            "commands drain (empty queue)"} <= labels
+    for st in r["calls"].values():
+        assert 0 < st["median_us"] <= st["p99_us"] <= st["max_us"]
+    assert all(label in supervision.report(r) for label in labels)

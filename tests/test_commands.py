@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from server.control.commands import (COMMANDS, Ack, CommandChannel, EStop, Heartbeat, Home, Jog, Park, Reject,
+from server.control.commands import (COMMANDS, Ack, Command, CommandChannel, EStop, Heartbeat, Home, Jog, Park, Reject,
                                      RunTrajectory, SelectController, SetGains, check)
 from server.errors import CommandError
 
@@ -31,8 +31,15 @@ EXAMPLES = [SelectController(name="pid"), SetGains.of({"kp": 4000.0, "kd": (10.0
 
 
 def test_every_command_kind_is_registered_once():
-    """COMMANDS maps each kind to its class, and every kind is distinct."""
-    assert len(COMMANDS) == 12 and all(cls.kind == kind for kind, cls in COMMANDS.items())
+    """COMMANDS maps each kind to its class: every concrete command, each kind distinct."""
+    def concrete(cls):
+        for sub in cls.__subclasses__():
+            yield sub
+            yield from concrete(sub)
+
+    classes = {c for c in concrete(Command) if c.__module__ == "server.control.commands"}
+    assert set(COMMANDS.values()) == classes and len(COMMANDS) == 14
+    assert all(cls.kind == kind for kind, cls in COMMANDS.items())
 
 
 @pytest.mark.parametrize("command", EXAMPLES, ids=lambda c: c.kind)

@@ -103,7 +103,21 @@ def test_loop_process_loads_its_kernels_from_the_cache_and_stays_small(client):
     """The loop compiled nothing itself (a forked child primed numba's cache) and is < 200 MB resident."""
     status = client.status()
     assert status["startup"]["numba_cache_hits"] > 0 and status["startup"]["numba_compiled"] == 0, status["startup"]
-    assert status["rss_mb"] < 200.0, status["rss_mb"]
+    assert status["rss_mb"] < 200.0, (status["memory_mb"], status["startup"], _largest_mappings(client.process.pid))
+
+
+def _largest_mappings(pid: int, n: int = 12) -> list[tuple[str, float]]:
+    """The mappings with the most resident memory [MB] (for a failure message)."""
+    rss: dict[str, float] = {}
+    name = "?"
+    with open(f"/proc/{pid}/smaps") as f:
+        for line in f:
+            parts = line.split()
+            if parts[0] == "Rss:":
+                rss[name] = rss.get(name, 0.0) + int(parts[1]) / 1024.0
+            elif not parts[0].endswith(":"):
+                name = parts[5] if len(parts) > 5 else "[anon]"
+    return sorted(rss.items(), key=lambda kv: -kv[1])[:n]
 
 
 def _settled_on_the_stops(c: LoopClient) -> None:
@@ -186,14 +200,22 @@ def test_recorder_loses_no_sample_over_20_seconds(client, tmp_path):
     """The front end records 20 s at 1 kHz while the loop runs: every index once, none lost."""
     to_ready_at_home(client)
     path = tmp_path / "run.parquet"
+    in_charge = client.status()["controller"]
     start = int(client.snapshot()["index"])
-    with client.record(path, {"controller": "pd-g"}) as rec:
+    with client.record(path, {"trajectory": "hold", "operator": "test"}) as rec:
         # the recorder thread starts from the latest record a moment after `start`: a little margin
         client.wait_for(lambda s: int(s["index"]) > start + 20_500, timeout=40)
     run = read_run(path)
     idx = run["index"].astype(np.int64)
     assert rec.lost == 0 and rec.gaps == 0
     assert run.samples >= 20_000 and np.all(np.diff(idx) == 1)
+    # the metadata names what the records' ids mean, and what ran
+    loop = run.metadata["loop"]
+    assert run.metadata["operator"] == "test" and "prs3_version" in run.metadata
+    assert loop["backend"] == "sim" and loop["period"] == pytest.approx(1e-3)
+    assert loop["controller"] == in_charge and loop["gains"]
+    assert {loop["controllers"][i] for i in np.unique(run["controller"])} == {in_charge}
+    assert {loop["states"][i] for i in np.unique(run["state"])} == {"ready"}
 
 
 def test_front_end_killed_loop_parks_and_a_new_front_end_reattaches(client):

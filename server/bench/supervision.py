@@ -1,6 +1,6 @@
 """Per-cycle costs of the loop's plumbing: hardware interface, safety, shared state, commands.
 
-``python -m server.bench.supervision`` prints median/p99 per call on this machine. The
+``prs3 bench supervision`` prints median/p99 per call on this machine (``--json`` too). The
 hardware figure is the interface's own overhead (a backend whose primitives do nothing);
 a real card adds its driver calls.
 """
@@ -20,8 +20,9 @@ from server.control.safety import SafetyState, Supervisor
 from server.control.shm import RECORD_DTYPE, SharedState
 from server.io.hardware import HardwareInterface
 from server.model.params import RobotParams, load_params
+from server.model.robot import Robot
 
-__all__ = ["run"]
+__all__ = ["measure", "report", "run"]
 
 _RECORDS = np.zeros(1000, RECORD_DTYPE)
 
@@ -45,7 +46,18 @@ class _NullBackend(HardwareInterface):
         pass
 
 
-def run(params: RobotParams | None = None, *, n: int = 100_000) -> dict[str, Stats]:
+def run(robot: Robot | None = None, *, n: int = 100_000) -> dict[str, Any]:
+    """``prs3 bench supervision``: {"calls": {label: Stats as a dict}, "n": n}."""
+    stats = measure(robot.params if robot is not None else None, n=n)
+    return {"calls": {label: st.as_dict() for label, st in stats.items()}, "n": n}
+
+
+def report(r: dict[str, Any]) -> str:
+    """One line per call: median, p99, max [µs]."""
+    return "\n".join(Stats(**st).line(label) for label, st in r["calls"].items())
+
+
+def measure(params: RobotParams | None = None, *, n: int = 100_000) -> dict[str, Stats]:
     """Time each per-cycle call ``n`` times; returns the statistics by label."""
     p = params or load_params()
     out: dict[str, Stats] = {}
@@ -98,5 +110,4 @@ def run(params: RobotParams | None = None, *, n: int = 100_000) -> dict[str, Sta
 
 
 if __name__ == "__main__":
-    for label, stats in run().items():
-        print(stats.line(label))
+    print(report(run()))

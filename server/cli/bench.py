@@ -16,6 +16,7 @@ BENCHMARKS: dict[str, str] = {
     "kinematics": "warm FK, single IK, batched IK throughput",
     "loop": "control process jitter, overruns, compute and memory; bare timer loop alongside",
     "sim": "virtual robot x real time at 1 kHz, dynamics per-call costs, MuJoCo alongside",
+    "supervision": "per-cycle plumbing: hardware interface, supervisor, workspace check, jog, shared state, commands",
 }
 
 

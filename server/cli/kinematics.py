@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from server.cli._common import add_robot_argument, emit, fail, load_robot_arg
-from server.errors import KinematicsError, UnreachableError
+from server.errors import KinematicsError
 
 __all__ = ["register"]
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-import multiprocessing as mp
 import os
 import signal
 import threading
@@ -35,7 +34,8 @@ import numpy.typing as npt
 
 from server.control import commands as C
 from server.control._link import CommandClient
-from server.control.loop import InjectFault, LoopOptions, StatusQuery, serve
+from server.control.loop import InjectFault, LoopOptions, StatusQuery
+from server.control.process import LoopProcess
 from server.control.recorder import Recorder, RunSummary
 from server.control.references import PlannedTrajectory, SliderGoal
 from server.control.safety import SafetyState
@@ -68,7 +68,7 @@ class LoopClient:
         timeout: how long :meth:`send` waits for an answer [s].
     """
 
-    def __init__(self, name: str = DEFAULT_NAME, *, robot: Robot | None = None, process: Any = None,
+    def __init__(self, name: str = DEFAULT_NAME, *, robot: Robot | None = None, process: LoopProcess | None = None,
                  heartbeat_interval: float | None = 0.1, timeout: float = 5.0) -> None:
         self.name = name
         self.process = process
@@ -94,22 +94,13 @@ class LoopClient:
     @classmethod
     def start(cls, options: LoopOptions | None = None, *, robot: Robot | None = None,
               startup_timeout: float = 120.0, **client_options: Any) -> LoopClient:
-        """Spawn the loop process (multiprocessing, spawn context) and attach to it.
+        """Start the loop process (:class:`~server.control.process.LoopProcess`) and attach to it.
 
         Raises:
-            SharedStateError: the process did not come up within ``startup_timeout`` [s].
+            SharedStateError: the process exited, or did not get ready within ``startup_timeout`` [s].
         """
         options = options or LoopOptions()
-        ctx = mp.get_context("spawn")
-        ready = ctx.Event()
-        process = ctx.Process(target=serve, args=(options,), kwargs={"ready": ready}, name=f"prs3-loop-{options.name}")
-        process.start()
-        deadline = time.monotonic() + startup_timeout
-        while not ready.wait(0.1):
-            if not process.is_alive() or time.monotonic() > deadline:
-                process.kill()
-                raise SharedStateError(f"control loop {options.name!r} did not start "
-                                       f"(exit code {process.exitcode}); see its log on stderr")
+        process = LoopProcess(options, startup_timeout=startup_timeout)
         if robot is None and options.robot_file is not None:
             from server.model import load_robot
 
@@ -290,8 +281,17 @@ class LoopClient:
     @contextlib.contextmanager
     def record(self, path: str | Path, metadata: dict[str, Any] | None = None, *,
                poll_interval: float = 0.05) -> Iterator[Recorder]:
-        """Record every history sample into a run file from a thread while the block runs."""
-        recorder = Recorder(self.state, path, metadata)
+        """Record every history sample into a run file from a thread while the block runs.
+
+        The run's metadata starts from the loop's own account of itself (robot and model
+        files, backend, period, the controller in charge and its gains, the controller and
+        state names by the ids the records carry), under ``loop``; ``metadata`` (the
+        trajectory, the operator's notes...) is added at the top level.
+        """
+        status = self.status()
+        loop = {k: status.get(k) for k in ("robot_file", "model_file", "backend", "period", "controller", "gains",
+                                           "controllers", "states", "source", "state")}
+        recorder = Recorder(self.state, path, {"loop": loop, **(metadata or {})})
         stop = threading.Event()
         result: list[RunSummary] = []
         thread = threading.Thread(target=lambda: result.append(recorder.run(stop, poll_interval=poll_interval)),

@@ -32,6 +32,8 @@ __all__ = [
     "Enable",
     "Heartbeat",
     "Home",
+    "INJECTABLE_FAULTS",
+    "InjectFault",
     "Jog",
     "Park",
     "Reject",
@@ -40,6 +42,7 @@ __all__ = [
     "RunTrajectory",
     "SelectController",
     "SetGains",
+    "StatusQuery",
     "Stop",
     "check",
 ]
@@ -246,8 +249,47 @@ class Heartbeat(Command):
         _finite(self.t, "heartbeat.t", "s")
 
 
+@dataclass(frozen=True, kw_only=True)
+class StatusQuery(Command):
+    """Ask for :meth:`~server.control.loop.ControlLoop.status`; the Ack's message holds it as JSON."""
+
+    kind: ClassVar[str] = "status"
+
+
+INJECTABLE_FAULTS = ("encoder_jump", "read", "write", "none")
+
+
+@dataclass(frozen=True, kw_only=True)
+class InjectFault(Command):
+    """Test hook: make the hardware misbehave from the next cycle on (accepted only by a loop
+    started with ``LoopOptions(test_hooks=True)``; rejected with that reason otherwise).
+
+    Attributes:
+        fault: ``"encoder_jump"``: encoder ``channel`` reads ``counts`` off from the next read
+            on (a noisy line, lost counts; any backend). ``"read"`` / ``"write"``: the card stops
+            answering reads / writes (sim backend). ``"none"``: undo both.
+        counts: size of the jump [count].
+        channel: encoder 0, 1 or 2.
+    """
+
+    fault: str
+    counts: int = 200_000
+    channel: int = 1
+    kind: ClassVar[str] = "inject"
+
+    def validate(self) -> None:
+        super().validate()
+        if self.fault not in INJECTABLE_FAULTS:
+            raise CommandError(f"inject.fault must be one of {', '.join(INJECTABLE_FAULTS)}, got {self.fault!r}")
+        if isinstance(self.counts, bool) or not isinstance(self.counts, int):
+            raise CommandError(f"inject.counts must be an integer [count], got {self.counts!r}")
+        if self.channel not in (0, 1, 2):
+            raise CommandError(f"inject.channel must be 0, 1 or 2, got {self.channel!r}")
+
+
 COMMANDS: Mapping[str, type[Command]] = {c.kind: c for c in (
-    SelectController, SetGains, RunTrajectory, Jog, Home, Park, Enable, Disable, Stop, EStop, Reset, Heartbeat)}
+    SelectController, SetGains, RunTrajectory, Jog, Home, Park, Enable, Disable, Stop, EStop, Reset, Heartbeat,
+    StatusQuery, InjectFault)}
 """Every command class by its ``kind``."""
 
 

@@ -16,130 +16,45 @@ no heartbeat arrives for ``heartbeat_timeout`` while the amplifiers are on, it p
 platform (a slow slider-space move to the parked pose, then amplifiers off).
 
 :meth:`ControlLoop.run_for` steps cycles on a fake clock (tests, deterministic);
-:meth:`ControlLoop.run` holds the wall-clock period; :func:`serve` is the process entry point
-(:class:`~server.control.client.LoopClient` starts it).
+:meth:`ControlLoop.run` holds the wall-clock period; :mod:`server.control.process` runs it as a
+process of its own (:class:`~server.control.client.LoopClient` starts it).
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import os
-import signal
-import sys
 import time
 import json
 import weakref
-from dataclasses import dataclass, field, replace
-from typing import Any, ClassVar, Literal
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
 from server.control import commands as C
+from server.control.commands import INJECTABLE_FAULTS, InjectFault, StatusQuery
 from server.control.cycle import ControlCycle
 from server.control.limits import Limits
 from server.control.reference_guard import JogLimiter, pose_code_function
 from server.control.references import (HoldSource, JogSource, PlannedTrajectory, PlaybackSource, ReferenceSource,
                                        SliderGoal, SliderMove)
 from server.control.registry import available_controllers, create_controller, normalize_name
+from server.control.realtime import resident_memory
 from server.control.safety import OUTPUT_STATES, SafetyEvent, SafetyState, Supervisor
 from server.control.shm import SharedState
-from server.control.timing import Histogram, PeriodicTimer, percentile_of
+from server.control.settings import LoopOptions
+from server.control.timing import STAGES, PeriodicTimer, TimingStats
 from server.control.trajectories import JointTrajectory, plan
-from server.errors import CommandError, HardwareError, Prs3Error
+from server.errors import HardwareError, Prs3Error
 from server.io.hardware import HardwareInterface, Lifecycle, Status
 from server.io.homing import HardStopHoming, HomingStatus, home_at_known_pose, parked_sliders
 from server.model.robot import Robot
 
-__all__ = ["ControlLoop", "INJECTABLE_FAULTS", "InjectFault", "LoopOptions", "STAGES", "StatusQuery", "TimingStats",
-           "numba_cache_counts", "serve"]
+__all__ = ["ControlLoop", "INJECTABLE_FAULTS", "InjectFault", "LoopOptions", "STAGES", "StatusQuery", "TimingStats"]
 
 log = logging.getLogger("prs3.loop")
 S = SafetyState
-STAGES = ("read", "estimate", "control", "safety", "write", "publish", "commands", "total")
-"""Stages whose compute time the loop measures [µs]."""
-
-
-@dataclass(frozen=True)
-class LoopOptions:
-    """Settings of a control loop (picklable: the spawned process gets them).
-
-    Attributes:
-        name: shared-state name (the command socket follows from it).
-        robot_file: robot TOML (None: the default robot).
-        model_file: identified model (None: the nominal one).
-        controller: law in charge at start (registry name).
-        gains: its initial gains.
-        controller_files: extra controller files (plug-ins).
-        period: control period [s] (None: the robot's control.period).
-        heartbeat_timeout: park when the front end is silent this long [s] (inf: never).
-        park_speed, park_accel: slider speed [m/s] and acceleration [m/s²] of the park move.
-        park_clearance: park goal above the lower stroke end [m].
-        park_then: after the park move, ``"disable"`` (amplifiers off, idle) or ``"hold"`` (ready).
-        trajectory_start_tolerance: a trajectory must start this close to the reference [m].
-        stop_tolerance: how far past a stroke end a slider resting on its stop may read [m].
-        sim_seed, sim_start: virtual robot seed and power-up slider heights [m] (None: parked).
-        sim_options: more VirtualRobot options.
-        capacity: history records in shared memory.
-        realtime: ask for SCHED_FIFO, affinity, mlock, GC off (:func:`configure_realtime`).
-        cpu, priority: of the real-time settings.
-        replace_stale: take over a shared block left by a crashed loop.
-        prime_cache: before building, run the build and warm-up once in a forked child, so
-            that numba kernels whose disk cache is stale (a changed source file, a new
-            machine) are compiled there and this process only loads them from the cache.
-            LLVM keeps the memory of a compilation for good: a loop that compiled its
-            kernels itself is several hundred MB larger, for as long as it runs.
-        test_hooks: accept :class:`InjectFault` commands (tests of the loop *process*:
-            an encoder jump, a card that stops answering). Rejected otherwise; never set it
-            on a real robot.
-    """
-
-    name: str = "prs3_state"
-    robot_file: str | None = None
-    model_file: str | None = None
-    controller: str = "pd-g"
-    gains: dict[str, Any] = field(default_factory=dict)
-    controller_files: tuple[str, ...] = ()
-    period: float | None = None
-    heartbeat_timeout: float = 1.0
-    park_speed: float = 0.01
-    park_accel: float = 0.05
-    park_clearance: float = 0.002
-    park_then: Literal["disable", "hold"] = "disable"
-    trajectory_start_tolerance: float = 0.002
-    stop_tolerance: float = 2e-4
-    sim_seed: int = 0
-    sim_start: tuple[float, float, float] | None = None
-    sim_options: dict[str, Any] = field(default_factory=dict)
-    capacity: int = 1 << 15
-    realtime: bool = True
-    cpu: int | None = None
-    priority: int = 80
-    replace_stale: bool = True
-    prime_cache: bool = True
-    test_hooks: bool = False
-
-
-class TimingStats:
-    """Histograms of period jitter and per-stage compute time, and their summary."""
-
-    def __init__(self) -> None:
-        self.jitter = Histogram()
-        self.stages = {s: Histogram() for s in STAGES}
-        self.overruns = 0
-        self.cycles = 0
-
-    def summary(self) -> dict[str, float]:
-        """jitter_p50/p99/max_us, late_over_2ms, overruns, cycles and <stage>_p50/p99/max_us."""
-        j = self.jitter
-        out = {"cycles": float(self.cycles), "overruns": float(self.overruns),
-               "jitter_p50_us": j.percentile(50), "jitter_p99_us": j.percentile(99), "jitter_max_us": j.max_us,
-               "late_over_2ms": float(j.counts[2001:].sum())}
-        for name, h in self.stages.items():
-            out[f"{name}_p50_us"] = percentile_of(h.counts, 50)
-            out[f"{name}_p99_us"] = percentile_of(h.counts, 99)
-            out[f"{name}_max_us"] = h.max_us
-        return out
 
 
 class ControlLoop:
@@ -462,12 +377,19 @@ class ControlLoop:
         return C.Ack(cmd.id, cmd.kind, json.dumps(self.status()))
 
     def status(self) -> dict[str, Any]:
-        """State, cause, controller, gains and the timing summary (JSON-able)."""
+        """State, cause, controller, gains, settings and the timing summary (JSON-able).
+
+        ``controllers`` lists the law names by the id the history records carry (their
+        ``controller`` field); ``states`` the safety states by their ``state`` code.
+        """
         ctl = self.cycle.controller
         return {"state": self.supervisor.state.value, "cause": self.supervisor.cause, "homed": self.supervisor.homed,
                 "controller": ctl.name, "gains": {k: v.tolist() for k, v in ctl.gains.items()},
+                "controllers": list(self.controller_names), "states": [s.value for s in SafetyState],
+                "robot_file": self.options.robot_file, "model_file": self.options.model_file,
+                "backend": self.robot.params.hardware.backend,
                 "source": self.source.name, "hardware": self.hw.state.value, "hardware_error": self.hw.last_error,
-                "period": self.period, "t": self.t, "startup": self.startup, "rss_mb": _rss_mb(),
+                "period": self.period, "t": self.t, "startup": self.startup, "rss_mb": resident_memory()["rss"], "memory_mb": resident_memory(),
                 "timing": {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                            for k, v in self.timing.summary().items()}}
 
@@ -668,44 +590,6 @@ class ControlLoop:
         return ""
 
 
-@dataclass(frozen=True, kw_only=True)
-class StatusQuery(C.Command):
-    """Ask for :meth:`ControlLoop.status`; the Ack's message holds it as JSON."""
-
-    kind: ClassVar[str] = "status"
-
-
-INJECTABLE_FAULTS = ("encoder_jump", "read", "write", "none")
-
-
-@dataclass(frozen=True, kw_only=True)
-class InjectFault(C.Command):
-    """Test hook: make the hardware misbehave from the next cycle on (accepted only by a loop
-    started with ``LoopOptions(test_hooks=True)``; rejected with that reason otherwise).
-
-    Attributes:
-        fault: ``"encoder_jump"``: encoder ``channel`` reads ``counts`` off from the next read
-            on (a noisy line, lost counts; any backend). ``"read"`` / ``"write"``: the card stops
-            answering reads / writes (sim backend). ``"none"``: undo both.
-        counts: size of the jump [count].
-        channel: encoder 0, 1 or 2.
-    """
-
-    fault: str
-    counts: int = 200_000
-    channel: int = 1
-    kind: ClassVar[str] = "inject"
-
-    def validate(self) -> None:
-        super().validate()
-        if self.fault not in INJECTABLE_FAULTS:
-            raise CommandError(f"inject.fault must be one of {', '.join(INJECTABLE_FAULTS)}, got {self.fault!r}")
-        if isinstance(self.counts, bool) or not isinstance(self.counts, int):
-            raise CommandError(f"inject.counts must be an integer [count], got {self.counts!r}")
-        if self.channel not in (0, 1, 2):
-            raise CommandError(f"inject.channel must be 0, 1 or 2, got {self.channel!r}")
-
-
 class _CountJump:
     """``hw._read_counts`` replacement adding a fixed jump to one channel (no reference cycle:
     the hardware holds this object, this object holds the class's function, not the hardware)."""
@@ -718,167 +602,3 @@ class _CountJump:
     def __call__(self, raw: list[int]) -> None:
         self._read(self._hw(), raw)
         raw[self.channel] += self.counts
-
-
-def _rss_mb() -> float:
-    """Resident memory of this process [MB] (NaN where /proc is missing)."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return math.nan
-
-
-def numba_cache_counts() -> tuple[int, int]:
-    """(kernels loaded from numba's disk cache, kernels compiled) in this process so far."""
-    try:
-        from numba.core.registry import CPUDispatcher
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return 0, 0
-    hits = compiled = 0
-    for name, module in list(sys.modules.items()):
-        if not name.startswith("server.") or module is None:
-            continue
-        for value in list(vars(module).values()):
-            if isinstance(value, CPUDispatcher):
-                stats = value.stats
-                hits += sum(stats.cache_hits.values())
-                compiled += sum(stats.cache_misses.values())
-    return hits, compiled
-
-
-def _warm(options: LoopOptions, *, open_hardware: bool) -> ControlLoop:
-    """Build the loop and run each of its code paths once (every law, FK, workspace, plant)."""
-    robot, hw, model = _build(options)
-    loop = ControlLoop(robot, hw, options, model=model)
-    if open_hardware:
-        loop.start()
-    loop.warm_up()
-    if open_hardware:
-        loop.step(0.0, loop.period)
-    return loop
-
-
-def _prime_cache(options: LoopOptions) -> None:
-    """Warm numba's disk cache in a forked child (see :attr:`LoopOptions.prime_cache`).
-
-    Forked before this process has built anything, so the child shares the imported modules
-    and compiles whatever the cache lacks; its memory goes with it. A real card is never
-    opened by the child (the loop opens it once, itself).
-    """
-    if not hasattr(os, "fork"):
-        return
-    t0 = time.monotonic()
-    pid = os.fork()
-    if pid == 0:  # child: compile into the cache, then leave without any cleanup of the parent's
-        code = 1
-        try:
-            sim = _robot_backend(options) != "comedi"
-            _warm(options, open_hardware=sim)
-            code = 0 if numba_cache_counts()[1] == 0 else 3
-        except BaseException:  # noqa: BLE001 - the parent builds again and reports the error
-            code = 2
-        finally:
-            os._exit(code)
-    _, status = os.waitpid(pid, 0)
-    code = os.waitstatus_to_exitcode(status)
-    if code == 3:
-        log.info("numba cache was stale: kernels compiled into it in %.1f s by a throw-away process",
-                 time.monotonic() - t0)
-    elif code != 0:
-        log.warning("numba cache priming process exited with %d; the loop builds on its own", code)
-
-
-def _robot_backend(options: LoopOptions) -> str:
-    from server.model import load_robot
-
-    return load_robot(options.robot_file).params.hardware.backend
-
-
-def _build(options: LoopOptions) -> tuple[Robot, HardwareInterface, Any]:
-    from server.io.homing import parked_sliders as parked
-    from server.model import load_robot
-
-    robot = load_robot(options.robot_file)
-    model = None
-    if options.model_file:
-        from server.model.model_file import load_model
-
-        model = load_model(options.model_file, robot.params).dynamic_model(robot.params)
-    if robot.params.hardware.backend == "comedi":
-        from server.io.comedi import ComediHardware
-
-        hw: HardwareInterface = ComediHardware(robot.params)
-    else:
-        from server.io.sim import SimHardware
-
-        start = options.sim_start if options.sim_start is not None else parked(robot.params)
-        hw = SimHardware(robot.params, seed=options.sim_seed, start=start, **options.sim_options)
-    return robot, hw, model
-
-
-def _prefault(shm: SharedState) -> None:
-    """Touch every page of the history ring now (it is all zeros yet: no reader is misled).
-
-    Otherwise the ring's pages become resident one by one as the writer first reaches them
-    (capacity x 216 B, 6.75 MB by default): page faults inside the loop's periods and a
-    resident size that climbs for the first capacity x T seconds of a run.
-    """
-    ring = shm._ring  # the block's own numpy view of the ring
-    ring.view(np.uint8)[:] = 0
-
-
-def serve(options: LoopOptions, *, ready: Any = None) -> int:
-    """Process entry point: build, apply the real-time settings, run until SIGTERM/SIGINT.
-
-    Args:
-        options: the loop's settings.
-        ready: an event set once the shared state and the command socket exist.
-    """
-    from server.control._link import CommandServer
-    from server.control.realtime import configure_realtime
-
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    if options.prime_cache:
-        _prime_cache(options)
-    robot, hw, model = _build(options)
-    shm = SharedState.create(options.name, capacity=options.capacity, replace=options.replace_stale)
-    _prefault(shm)
-    server = CommandServer(options.name)
-    loop = ControlLoop(robot, hw, options, shm=shm, commands=server, model=model)
-    signal.signal(signal.SIGTERM, loop.request_stop)
-    signal.signal(signal.SIGINT, loop.request_stop)
-    try:
-        loop.start()
-        loop.warm_up()
-        loop.step(0.0, loop.period)  # warm every path once before the deadlines start
-        loop.timing = TimingStats()
-        hits, compiled = numba_cache_counts()
-        loop.startup = {"numba_cache_hits": hits, "numba_compiled": compiled, "rss_mb_warm": _rss_mb()}
-        (log.warning if compiled else log.info)(
-            "numba: %d kernel(s) loaded from the disk cache, %d compiled in this process; resident %.1f MB",
-            hits, compiled, loop.startup["rss_mb_warm"])
-        if options.realtime:
-            report = configure_realtime(priority=options.priority, cpu=options.cpu)
-            if not report.fifo:
-                log.warning("real-time scheduling refused: the period will jitter more (%s)", "; ".join(report.notes))
-            else:
-                helpers = max(1, options.priority - 1)
-                if server.set_thread_policy(helpers, os.sched_getaffinity(0)):
-                    log.info("realtime: command threads SCHED_FIFO priority %d on the loop's CPU", helpers)
-                # A thread waiting for the GIL asks its holder to drop it after this long (5 ms by
-                # default): the longest the loop waits on a command thread running Python code.
-                sys.setswitchinterval(2e-4)
-        log.info("control loop %r running at %g Hz (pid %d)", options.name, 1.0 / loop.period, os.getpid())
-        if ready is not None:
-            ready.set()
-        loop.run()
-        log.info("control loop %r stopping: %s", options.name, loop.timing.summary())
-    finally:
-        loop.shutdown()
-        server.close()
-        shm.close()
-    return 0

@@ -13,13 +13,14 @@ import logging
 import os
 from dataclasses import dataclass
 
-__all__ = ["RealtimeReport", "configure_realtime"]
+__all__ = ["RealtimeReport", "configure_realtime", "disable_transparent_hugepages", "resident_memory"]
 
 log = logging.getLogger("prs3.realtime")
 
 _MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
 _EINVAL = 22
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_PR_SET_THP_DISABLE = 41
 MMAP_THRESHOLD = 128 * 1024
 """Blocks at least this large [bytes] get their own mapping, returned to the OS when freed."""
 
@@ -107,3 +108,36 @@ def configure_realtime(*, priority: int = 80, cpu: int | None = None, lock_memor
     for n in notes:
         log.info("realtime: %s", n)
     return RealtimeReport(fifo, affinity, locked, disable_gc, tuple(notes))
+
+
+def disable_transparent_hugepages() -> bool:
+    """prctl(PR_SET_THP_DISABLE): this process's anonymous memory uses 4 KiB pages only.
+
+    Where the system's transparent huge pages are ``always``, every touched 2 MiB stretch of
+    heap, thread arena or Python arena becomes resident whole (tens of MB more for the
+    loop), and khugepaged's compaction adds latency. Call it first thing in a new process,
+    before the big imports allocate. Returns False where the kernel refuses (logged).
+    """
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        if libc.prctl(_PR_SET_THP_DISABLE, 1, 0, 0, 0) == 0:
+            return True
+        log.info("realtime: transparent huge pages left on (prctl errno %d)", ctypes.get_errno())
+    except (OSError, AttributeError) as exc:
+        log.info("realtime: transparent huge pages left on (%s)", exc)
+    return False
+
+
+def resident_memory() -> dict[str, float]:
+    """This process's resident memory [MB]: ``rss`` = ``anon`` + ``file`` + ``shmem`` (NaN without /proc)."""
+    keys = {"VmRSS:": "rss", "RssAnon:": "anon", "RssFile:": "file", "RssShmem:": "shmem"}
+    out = dict.fromkeys(keys.values(), float("nan"))
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                key = keys.get(line.split(":", 1)[0] + ":")
+                if key is not None:
+                    out[key] = int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return out

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["Histogram", "PeriodicTimer", "TimingSummary", "Wakeup"]
+__all__ = ["Histogram", "PeriodicTimer", "STAGES", "TimingStats", "TimingSummary", "Wakeup"]
 
 
 class Histogram:
@@ -157,3 +157,29 @@ class PeriodicTimer:
         j = self.jitter
         late2 = int(round(j.fraction_above(2000.0) * j.total)) if j.total else 0
         return TimingSummary(self.cycles, self.overruns, j.percentile(50), j.percentile(99), j.max_us, late2)
+
+
+STAGES = ("read", "estimate", "control", "safety", "write", "publish", "commands", "total")
+"""Stages whose compute time the control loop measures [µs]."""
+
+
+class TimingStats:
+    """Histograms of period jitter and per-stage compute time, and their summary."""
+
+    def __init__(self) -> None:
+        self.jitter = Histogram()
+        self.stages = {s: Histogram() for s in STAGES}
+        self.overruns = 0
+        self.cycles = 0
+
+    def summary(self) -> dict[str, float]:
+        """jitter_p50/p99/max_us, late_over_2ms, overruns, cycles and <stage>_p50/p99/max_us."""
+        j = self.jitter
+        out = {"cycles": float(self.cycles), "overruns": float(self.overruns),
+               "jitter_p50_us": j.percentile(50), "jitter_p99_us": j.percentile(99), "jitter_max_us": j.max_us,
+               "late_over_2ms": float(j.counts[2001:].sum())}
+        for name, h in self.stages.items():
+            out[f"{name}_p50_us"] = percentile_of(h.counts, 50)
+            out[f"{name}_p99_us"] = percentile_of(h.counts, 99)
+            out[f"{name}_max_us"] = h.max_us
+        return out

@@ -238,8 +238,7 @@ def pose_from_joints(joints: np.ndarray, pose6: np.ndarray) -> None:
     wx, wy, wz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
     nw = math.sqrt(wx * wx + wy * wy + wz * wz)
     wx, wy, wz = wx / nw, wy / nw, wz / nw
-    vx, vy = wy * uz - wz * uy, wz * ux - wx * uz
-    vz = wx * uy - wy * ux
+    vz = wx * uy - wy * ux  # z component of y_p = z_p × x_p (R21); roll needs only it
     pose6[0] = cx
     pose6[1] = cy
     pose6[2] = cz

@@ -27,7 +27,6 @@ import numpy as np
 import numpy.typing as npt
 from scipy.ndimage import binary_dilation
 
-from server.control.controller import JointReference
 from server.control.registry import create_controller
 from server.control.runner import RunLog, run_closed_loop
 from server.control.trajectories import MultiSine, SineComponent, TaskTrajectory, plan

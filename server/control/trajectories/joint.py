@@ -16,7 +16,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
 from server.control.controller import JointReference
 from server.control.trajectories.task import Array, TaskSamples, TaskTrajectory

@@ -1,0 +1,303 @@
+"""The control loop as an OS process of its own: started clean, warmed, real-time, served.
+
+:class:`LoopProcess` starts ``python -m server.control.process`` (a fresh interpreter, not a
+fork or a multiprocessing child: it imports only what the loop needs, not the front end's
+web server, plotting or test modules) with the settings on its stdin and a pipe on which it
+says when it is ready. Its environment pins the numeric libraries to one thread each (a
+BLAS or OpenMP thread pool would spin on the loop's CPU and keep arenas of its own) and
+caps glibc's malloc arenas. :func:`main` then turns transparent huge pages off for the
+process before the big imports, and :func:`serve` builds the loop, primes numba's cache in
+a throw-away fork, applies the real-time settings and runs until SIGTERM/SIGINT.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import pickle
+import select
+import signal
+import subprocess
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from server.control.loop import ControlLoop, LoopOptions, TimingStats
+from server.control.realtime import disable_transparent_hugepages, resident_memory
+from server.control.shm import SharedState
+from server.errors import SharedStateError
+from server.io.hardware import HardwareInterface
+from server.model.robot import Robot
+
+__all__ = ["LoopProcess", "PROCESS_ENVIRONMENT", "main", "numba_cache_counts", "serve"]
+
+log = logging.getLogger("prs3.loop")
+
+PROCESS_ENVIRONMENT = {
+    "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1",
+    "MALLOC_ARENA_MAX": "2", "PYTHONUNBUFFERED": "1",
+}
+"""Set in the loop process's environment (on top of the caller's)."""
+
+
+class LoopProcess:
+    """A running loop process (what :meth:`LoopClient.start` holds).
+
+    Args:
+        options: the loop's settings (pickled to the process's stdin).
+        startup_timeout: how long to wait for it to say it is ready [s].
+
+    Raises:
+        SharedStateError: it exited, or did not get ready in time (it is killed then).
+    """
+
+    def __init__(self, options: LoopOptions, *, startup_timeout: float = 120.0) -> None:
+        self.options = options
+        read_fd, write_fd = os.pipe()
+        env = {**os.environ, **PROCESS_ENVIRONMENT}
+        try:
+            self._popen = subprocess.Popen(
+                [sys.executable, "-m", "server.control.process", "--ready-fd", str(write_fd)],
+                stdin=subprocess.PIPE, pass_fds=(write_fd,), env=env, close_fds=True)
+        finally:
+            os.close(write_fd)
+        try:
+            assert self._popen.stdin is not None
+            self._popen.stdin.write(pickle.dumps(options))
+            self._popen.stdin.close()
+            self._wait_ready(read_fd, startup_timeout)
+        finally:
+            os.close(read_fd)
+
+    def _wait_ready(self, fd: int, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self.kill()
+                raise SharedStateError(f"control loop {self.options.name!r} did not get ready within {timeout:g} s; "
+                                       "killed (see its log on stderr)")
+            ready, _, _ = select.select([fd], [], [], min(left, 0.5))
+            if ready:
+                if os.read(fd, 1):
+                    return
+                code = self._popen.wait(timeout=5.0)
+                raise SharedStateError(f"control loop {self.options.name!r} did not start (exit code {code}); "
+                                       "see its log on stderr")
+
+    @property
+    def pid(self) -> int:
+        """The process id."""
+        return self._popen.pid
+
+    @property
+    def exitcode(self) -> int | None:
+        """Its exit code once it has ended (negative: killed by that signal), else None."""
+        return self._popen.poll()
+
+    def is_alive(self) -> bool:
+        """True while the process runs."""
+        return self._popen.poll() is None
+
+    def join(self, timeout: float | None = None) -> int | None:
+        """Wait up to ``timeout`` [s] for it to end; its exit code, or None if it still runs."""
+        try:
+            return self._popen.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def terminate(self) -> None:
+        """SIGTERM: the loop writes 0 V, disables the amplifiers and removes its shared state."""
+        if self.is_alive():
+            self._popen.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        """SIGKILL (a last resort: the shared block stays behind, for the next loop to replace)."""
+        if self.is_alive():
+            self._popen.kill()
+            self._popen.wait()
+
+
+class _ReadyPipe:
+    """``set()`` writes one byte to the starter's pipe and closes it."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+
+    def set(self) -> None:
+        if self.fd >= 0:
+            os.write(self.fd, b"1")
+            os.close(self.fd)
+            self.fd = -1
+
+
+def numba_cache_counts() -> tuple[int, int]:
+    """(kernels loaded from numba's disk cache, kernels compiled) in this process so far."""
+    try:
+        from numba.core.registry import CPUDispatcher
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return 0, 0
+    hits = compiled = 0
+    for name, module in list(sys.modules.items()):
+        if not name.startswith("server.") or module is None:
+            continue
+        for value in list(vars(module).values()):
+            if isinstance(value, CPUDispatcher):
+                stats = value.stats
+                hits += sum(stats.cache_hits.values())
+                compiled += sum(stats.cache_misses.values())
+    return hits, compiled
+
+
+def _warm(options: LoopOptions, *, open_hardware: bool) -> ControlLoop:
+    """Build the loop and run each of its code paths once (every law, FK, workspace, plant)."""
+    robot, hw, model = _build(options)
+    loop = ControlLoop(robot, hw, options, model=model)
+    if open_hardware:
+        loop.start()
+    loop.warm_up()
+    if open_hardware:
+        loop.step(0.0, loop.period)
+    return loop
+
+
+def _prime_cache(options: LoopOptions) -> None:
+    """Warm numba's disk cache in a forked child (see :attr:`LoopOptions.prime_cache`).
+
+    Forked before this process has built anything, so the child shares the imported modules
+    and compiles whatever the cache lacks; its memory goes with it. A real card is never
+    opened by the child (the loop opens it once, itself).
+    """
+    if not hasattr(os, "fork"):
+        return
+    t0 = time.monotonic()
+    pid = os.fork()
+    if pid == 0:  # child: compile into the cache, then leave without any cleanup of the parent's
+        code = 1
+        try:
+            sim = _robot_backend(options) != "comedi"
+            _warm(options, open_hardware=sim)
+            code = 0 if numba_cache_counts()[1] == 0 else 3
+        except BaseException:  # noqa: BLE001 - the parent builds again and reports the error
+            code = 2
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    code = os.waitstatus_to_exitcode(status)
+    if code == 3:
+        log.info("numba cache was stale: kernels compiled into it in %.1f s by a throw-away process",
+                 time.monotonic() - t0)
+    elif code != 0:
+        log.warning("numba cache priming process exited with %d; the loop builds on its own", code)
+
+
+def _robot_backend(options: LoopOptions) -> str:
+    from server.model import load_robot
+
+    return load_robot(options.robot_file).params.hardware.backend
+
+
+def _build(options: LoopOptions) -> tuple[Robot, HardwareInterface, Any]:
+    from server.io.homing import parked_sliders as parked
+    from server.model import load_robot
+
+    robot = load_robot(options.robot_file)
+    model = None
+    if options.model_file:
+        from server.model.model_file import load_model
+
+        model = load_model(options.model_file, robot.params).dynamic_model(robot.params)
+    if robot.params.hardware.backend == "comedi":
+        from server.io.comedi import ComediHardware
+
+        hw: HardwareInterface = ComediHardware(robot.params)
+    else:
+        from server.io.sim import SimHardware
+
+        start = options.sim_start if options.sim_start is not None else parked(robot.params)
+        hw = SimHardware(robot.params, seed=options.sim_seed, start=start, **options.sim_options)
+    return robot, hw, model
+
+
+def _prefault(shm: SharedState) -> None:
+    """Touch every page of the history ring now (it is all zeros yet: no reader is misled).
+
+    Otherwise the ring's pages become resident one by one as the writer first reaches them
+    (capacity x 216 B, 6.75 MB by default): page faults inside the loop's periods and a
+    resident size that climbs for the first capacity x T seconds of a run.
+    """
+    ring = shm._ring  # the block's own numpy view of the ring
+    ring.view(np.uint8)[:] = 0
+
+
+def serve(options: LoopOptions, *, ready: Any = None) -> int:
+    """Process entry point: build, apply the real-time settings, run until SIGTERM/SIGINT.
+
+    Args:
+        options: the loop's settings.
+        ready: an event set once the shared state and the command socket exist.
+    """
+    from server.control._link import CommandServer
+    from server.control.realtime import configure_realtime
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if options.prime_cache:
+        _prime_cache(options)
+    robot, hw, model = _build(options)
+    shm = SharedState.create(options.name, capacity=options.capacity, replace=options.replace_stale)
+    _prefault(shm)
+    server = CommandServer(options.name)
+    loop = ControlLoop(robot, hw, options, shm=shm, commands=server, model=model)
+    signal.signal(signal.SIGTERM, loop.request_stop)
+    signal.signal(signal.SIGINT, loop.request_stop)
+    try:
+        loop.start()
+        loop.warm_up()
+        loop.step(0.0, loop.period)  # warm every path once before the deadlines start
+        loop.timing = TimingStats()
+        hits, compiled = numba_cache_counts()
+        loop.startup = {"numba_cache_hits": hits, "numba_compiled": compiled, "rss_mb_warm": resident_memory()["rss"]}
+        (log.warning if compiled else log.info)(
+            "numba: %d kernel(s) loaded from the disk cache, %d compiled in this process; resident %.1f MB",
+            hits, compiled, loop.startup["rss_mb_warm"])
+        if options.realtime:
+            report = configure_realtime(priority=options.priority, cpu=options.cpu)
+            if not report.fifo:
+                log.warning("real-time scheduling refused: the period will jitter more (%s)", "; ".join(report.notes))
+            else:
+                helpers = max(1, options.priority - 1)
+                if server.set_thread_policy(helpers, os.sched_getaffinity(0)):
+                    log.info("realtime: command threads SCHED_FIFO priority %d on the loop's CPU", helpers)
+                # A thread waiting for the GIL asks its holder to drop it after this long (5 ms by
+                # default): the longest the loop waits on a command thread running Python code.
+                sys.setswitchinterval(2e-4)
+        log.info("control loop %r running at %g Hz (pid %d)", options.name, 1.0 / loop.period, os.getpid())
+        if ready is not None:
+            ready.set()
+        loop.run()
+        log.info("control loop %r stopping: %s", options.name, loop.timing.summary())
+    finally:
+        loop.shutdown()
+        server.close()
+        shm.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m server.control.process --ready-fd N``: settings on stdin (pickled LoopOptions)."""
+    import argparse
+
+    disable_transparent_hugepages()
+    parser = argparse.ArgumentParser(prog="python -m server.control.process")
+    parser.add_argument("--ready-fd", type=int, default=-1, help="pipe to write one byte to once ready")
+    args = parser.parse_args(argv)
+    options = pickle.loads(sys.stdin.buffer.read())
+    if not isinstance(options, LoopOptions):
+        raise SystemExit(f"stdin: expected pickled LoopOptions, got {type(options).__name__}")
+    return serve(options, ready=_ReadyPipe(args.ready_fd) if args.ready_fd >= 0 else None)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
