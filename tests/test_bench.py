@@ -49,3 +49,18 @@ def test_supervision_benchmark_times_each_per_cycle_call(robot):
     for st in r["calls"].values():
         assert 0 < st["median_us"] <= st["p99_us"] <= st["max_us"]
     assert all(label in supervision.report(r) for label in labels)
+
+
+def test_loop_benchmark_rounds_take_turns_and_report_every_figure(robot):
+    """bench loop in 2 short rounds: the bare loop's every period, both loop phases, memory per
+    process, a full recording; the report names the rounds."""
+    from server.bench import loop
+
+    r = loop.run(robot, seconds=2.0, rounds=2)
+    assert r["rounds"] == 2 and r["bare_cycles"] == 2000 and len(r["memory_per_process"]) == 2
+    for p in ("bare_", "quiet_", "busy_", ""):
+        assert r[p + "jitter_p50_us"] <= r[p + "jitter_p99_us"] <= r[p + "jitter_max_us"]
+    assert r["quiet_cycles"] >= 1900 and r["busy_cycles"] >= 1900
+    assert r["recorded_samples"] >= 1900 and r["recorded_lost"] == 0 and r["snapshot_reads"] > 0
+    assert r["numba_compiled_in_loop"] == 0 and r["rss_max_mb"] >= r["rss_start_mb"] > 0
+    assert "2 rounds taking turns" in loop.report(r)

@@ -103,6 +103,8 @@ def test_loop_process_loads_its_kernels_from_the_cache_and_stays_small(client):
     """The loop compiled nothing itself (a forked child primed numba's cache) and is < 200 MB resident."""
     status = client.status()
     assert status["startup"]["numba_cache_hits"] > 0 and status["startup"]["numba_compiled"] == 0, status["startup"]
+    # after a full session (moves, trajectories, switches, jog, e-stop): nothing compiled or loaded late
+    assert status["numba"] == {"cache_hits": status["startup"]["numba_cache_hits"], "compiled": 0}, status["numba"]
     assert status["rss_mb"] < 200.0, (status["memory_mb"], status["startup"], _largest_mappings(client.process.pid))
 
 

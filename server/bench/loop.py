@@ -5,9 +5,14 @@ In one run, each for ``seconds``:
 1. a bare timer loop (:class:`PeriodicTimer`, no work) in its own process under the same
    real-time settings: what this machine gives any loop (VM stalls included);
 2. the control process on the sim backend at the robot's period, following sine
-   trajectories, with a quiet front end (heartbeat, a light history drain once a second);
+   trajectories, with a quiet front end (heartbeat, a light history drain twice a second);
 3. the same with a busy front end: snapshots read in a tight loop and the history recorded
    to a run file at full rate.
+
+With ``rounds`` > 1 (``prs3 bench loop --rounds N``) the three take turns in N rounds,
+their order rotating, so that a virtual machine's slow spells fall on all three alike
+(one after the other, the bare loop's late count and the loop's differ by as much as the
+hypervisor's steal time does from one ten-minute stretch to the next).
 
 Jitter and compute come from the loop's own history records (``late``, ``compute``), so
 every period counts; the per-stage breakdown is the loop's cumulative histogram. The
@@ -52,7 +57,7 @@ def _bare(seconds: float, period: float, out: Any) -> None:
     late = np.empty(n)
     for k in range(n):
         late[k] = timer.wait().lateness
-    out.put({**_jitter(late), "overruns": timer.overruns, "realtime": list(report.notes)})
+    out.put({"late": late, "overruns": timer.overruns, "realtime": list(report.notes)})
 
 
 def _jitter(late: np.ndarray, prefix: str = "") -> dict[str, float]:
@@ -90,6 +95,15 @@ def _steal_since(before: dict[int, float], cpu: int) -> float:
     return after.get(cpu, math.nan) - before.get(cpu, math.nan)
 
 
+def _set_affinity(cpus: set[int]) -> None:
+    """Every thread of this process onto ``cpus``."""
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), cpus)
+        except OSError:
+            pass
+
+
 def _pin_front_end(loop_pid: int) -> list[int]:
     """Pin every thread of this process to the CPUs other than the loop's; the CPUs used."""
     try:
@@ -97,34 +111,39 @@ def _pin_front_end(loop_pid: int) -> list[int]:
         others = set(os.sched_getaffinity(0)) - set(loop_cpus)
         if not others:
             return sorted(os.sched_getaffinity(0))
-        for tid in os.listdir("/proc/self/task"):
-            try:
-                os.sched_setaffinity(int(tid), others)
-            except OSError:
-                pass
+        _set_affinity(others)
         return sorted(others)
     except (OSError, AttributeError):
         return []
 
 
 class _Phase:
-    """Drains the history (into a list of late/compute arrays) and keeps a trajectory running."""
+    """Drains the history (into a list of late/compute arrays) and keeps a trajectory running.
+
+    Figures accumulate over the control processes it is attached to in turn (:meth:`attach`).
+    """
 
     def __init__(self, client: Any, trajectory: Any, rss: list[float] | None = None) -> None:
         self.client, self.trajectory = client, trajectory
         self.late: list[np.ndarray] = []
         self.compute: list[np.ndarray] = []
-        self.overruns = [None, None]
+        self.overrun_count = 0
+        self._last_overruns: int | None = None
         self.faults: list[str] = []
         self.rss = rss if rss is not None else []
+
+    def attach(self, client: Any, rss: list[float]) -> None:
+        """Go on with another control process (its overrun counter starts afresh)."""
+        self.client, self.rss, self._last_overruns = client, rss, None
 
     def take(self, records: np.ndarray) -> None:
         if len(records):
             self.late.append(records["late"].copy())
             self.compute.append(records["compute"].copy())
-            if self.overruns[0] is None:
-                self.overruns[0] = int(records["overruns"][0])
-            self.overruns[1] = int(records["overruns"][-1])
+            counts = records["overruns"].astype(np.int64)
+            first = int(counts[0]) if self._last_overruns is None else self._last_overruns
+            self.overrun_count += int(counts[-1]) - first
+            self._last_overruns = int(counts[-1])
 
     def keep_moving(self) -> None:
         from server.control.safety import SafetyState
@@ -146,7 +165,7 @@ class _Phase:
             out[f"{prefix}compute_p50_us"] = float(np.percentile(comp, 50))
             out[f"{prefix}compute_p99_us"] = float(np.percentile(comp, 99))
             out[f"{prefix}compute_max_us"] = float(comp.max())
-        out[f"{prefix}overruns"] = (self.overruns[1] or 0) - (self.overruns[0] or 0)
+        out[f"{prefix}overruns"] = self.overrun_count
         out[f"{prefix}faults"] = list(self.faults)
         return out
 
@@ -207,63 +226,126 @@ def _busy(phase: _Phase, seconds: float, path: Path) -> dict[str, int]:
             "recorded_gaps": rec.gaps}
 
 
-def run(robot: Robot, *, seconds: float = 60.0) -> dict[str, Any]:
-    """Bare timer loop, then the control process with a quiet and a busy front end."""
-    from server.control.client import LoopClient
-    from server.control.loop import LoopOptions
-    from server.control.trajectories import Sine
-
-    period = robot.params.control.period
+def _bare_round(seconds: float, period: float) -> tuple[dict[str, Any], np.ndarray, float]:
+    """The bare timer loop in its own process for ``seconds``: (its figures, late [s], steal [ms])."""
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
     bare = ctx.Process(target=_bare, args=(seconds, period, q))
+    rt_cpu = max(os.sched_getaffinity(0))  # where configure_realtime pins (the last CPU)
     steal0 = _steal_ms()
     bare.start()
-    bare_out = q.get()
-    rt_cpu = max(os.sched_getaffinity(0))  # where configure_realtime pins (the last CPU)
-    bare_steal = _steal_since(steal0, rt_cpu)
+    got = q.get()
+    steal = _steal_since(steal0, rt_cpu)
     bare.join()
-    out: dict[str, Any] = {"seconds": seconds, "period_s": period, "load_average_start": list(os.getloadavg())}
-    out.update({f"bare_{k}": v for k, v in bare_out.items() if k != "realtime"})
-    out["bare_steal_ms"] = bare_steal
-    out["realtime"] = bare_out["realtime"]
-    client = LoopClient.start(LoopOptions(name=f"prs3_bench_{os.getpid()}", heartbeat_timeout=5.0), robot=robot)
+    return got, got.pop("late"), steal
+
+
+def _loop_round(robot: Robot, seconds: float, order: tuple[str, str], quiet: _Phase, busy: _Phase,
+                tmp: Path, k: int, out: dict[str, Any]) -> dict[str, float]:
+    """One control process: set up, then the quiet and busy phases for ``seconds`` each in
+    ``order``; the phases' figures accumulate in ``quiet`` / ``busy``. Returns this process's
+    memory figures [MB] and the steal time per phase [ms]."""
+    from server.control.client import LoopClient
+    from server.control.loop import LoopOptions
+
+    cpus = os.sched_getaffinity(0)
+    client = LoopClient.start(LoopOptions(name=f"prs3_bench_{os.getpid()}_{k}", heartbeat_timeout=5.0), robot=robot)
     try:
         pid = client.state.owner_pid
         out["front_end_cpus"] = _pin_front_end(pid)
         out["loop_cpus"] = sorted(os.sched_getaffinity(pid))
-        out["setup_faults"] = _to_ready(client)
-        sine = Sine((robot.params.geometry.home_heave, 0.0, 0.0), "heave", 0.01, 0.5, cycles=5, fade=1.0)
-        out["rss_start_mb"] = _rss_mb(pid)
-        rss = [out["rss_start_mb"]]
-        quiet = _Phase(client, sine, rss)
+        out.setdefault("setup_faults", []).extend(_to_ready(client))
         loop_cpu = max(out["loop_cpus"])
-        steal0 = _steal_ms()
-        _quiet(quiet, seconds)
-        out["quiet_steal_ms"] = _steal_since(steal0, loop_cpu)
-        with tempfile.TemporaryDirectory() as tmp:
-            busy = _Phase(client, sine, rss)
+        rss = [_rss_mb(pid)]
+        mem: dict[str, float] = {"rss_start_mb": rss[0]}
+        for phase_name in order:
+            phase = quiet if phase_name == "quiet" else busy
+            phase.attach(client, rss)
             steal0 = _steal_ms()
-            out.update(_busy(busy, seconds, Path(tmp) / "bench.parquet"))
-            out["busy_steal_ms"] = _steal_since(steal0, loop_cpu)
-        out["rss_end_mb"] = _rss_mb(pid)
-        out["rss_max_mb"] = max(rss + [out["rss_end_mb"]])
-        out["rss_growth_mb"] = out["rss_end_mb"] - out["rss_start_mb"]
-        out["rss_ok"] = bool(out["rss_growth_mb"] < 5.0 and out["rss_max_mb"] < 200.0)
-        out.update(quiet.figures("quiet_"))
-        out.update(busy.figures("busy_"))
-        both = _Phase(client, sine)
-        both.late, both.compute = quiet.late + busy.late, quiet.compute + busy.compute
-        both.overruns = [quiet.overruns[0], busy.overruns[1]]
-        both.faults = quiet.faults + busy.faults
-        out.update(both.figures(""))
+            if phase_name == "quiet":
+                _watch(phase, seconds)
+            else:
+                for key, v in _busy(phase, seconds, tmp / f"bench_{k}.parquet").items():
+                    out[key] = out.get(key, 0) + v
+            mem[f"{phase_name}_steal_ms"] = _steal_since(steal0, loop_cpu)
+        mem["rss_end_mb"] = _rss_mb(pid)
+        mem["rss_max_mb"] = max(rss + [mem["rss_end_mb"]])
         status = client.status()
-        out["numba_compiled_in_loop"] = status["startup"].get("numba_compiled")
-        out["stages_us"] = {k: v for k, v in status["timing"].items() if k.split("_")[0] not in
+        out["numba_compiled_in_loop"] = out.get("numba_compiled_in_loop", 0) + int(status["numba"]["compiled"])
+        out["stages_us"] = {key: v for key, v in status["timing"].items() if key.split("_")[0] not in
                             ("jitter", "late", "cycles", "overruns")}
         out["final_state"] = status["state"]
     finally:
         client.stop()
+        _set_affinity(cpus)  # the next bare loop must be free to take the loop's CPU
+    return mem
+
+
+def run(robot: Robot, *, seconds: float = 60.0, rounds: int = 1) -> dict[str, Any]:
+    """The bare timer loop, and the control process with a quiet and a busy front end.
+
+    Args:
+        seconds: time in each of the three conditions [s] (each split over the rounds).
+        rounds: 1: the bare loop, then one control process through the quiet and the busy
+            phase (the memory figures then cover one process over 2 x ``seconds``, the busy
+            half recorded). More: the three conditions take turns, ``seconds / rounds``
+            each, their order rotating from round to round, so that the machine's slow
+            spells (a VM's steal time) fall on all three alike; a new control process each
+            round (the bare loop needs the loop's CPU to itself), memory figures per process.
+    """
+    if not (isinstance(rounds, int) and rounds >= 1):
+        raise ValueError(f"rounds must be a whole number >= 1, got {rounds!r}")
+    from server.control.trajectories import Sine
+
+    period = robot.params.control.period
+    each = seconds / rounds
+    sine = Sine((robot.params.geometry.home_heave, 0.0, 0.0), "heave", 0.01, 0.5, cycles=5, fade=1.0)
+    out: dict[str, Any] = {"seconds": seconds, "rounds": rounds, "period_s": period,
+                           "load_average_start": list(os.getloadavg())}
+    quiet, busy = _Phase(None, sine), _Phase(None, sine)
+    bare_late: list[np.ndarray] = []
+    bare_overruns = 0
+    steal = {"bare": 0.0, "quiet": 0.0, "busy": 0.0}
+    memory: list[dict[str, float]] = []
+    orders = [("bare", "quiet", "busy"), ("quiet", "busy", "bare"), ("busy", "bare", "quiet")]
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(rounds):
+            order = orders[k % 3] if rounds > 1 else orders[0]
+            loop_order = tuple(p for p in order if p != "bare")
+            loop_first = order[0] != "bare"
+            if not loop_first:
+                got, late, st = _bare_round(each, period)
+                bare_late.append(late)
+                bare_overruns += got["overruns"]
+                steal["bare"] += st
+                out["realtime"] = got["realtime"]
+            mem = _loop_round(robot, each, loop_order, quiet, busy, Path(tmp), k, out)  # type: ignore[arg-type]
+            memory.append(mem)
+            steal["quiet"] += mem.pop("quiet_steal_ms")
+            steal["busy"] += mem.pop("busy_steal_ms")
+            if loop_first:
+                got, late, st = _bare_round(each, period)
+                bare_late.append(late)
+                bare_overruns += got["overruns"]
+                steal["bare"] += st
+                out["realtime"] = got["realtime"]
+    out.update(_jitter(np.concatenate(bare_late), "bare_"))
+    out["bare_overruns"] = bare_overruns
+    for name, v in steal.items():
+        out[f"{name}_steal_ms"] = v
+    out["memory_per_process"] = memory
+    out["rss_start_mb"] = memory[0]["rss_start_mb"]
+    out["rss_end_mb"] = memory[-1]["rss_end_mb"]
+    out["rss_max_mb"] = max(m["rss_max_mb"] for m in memory)
+    out["rss_growth_mb"] = max(m["rss_end_mb"] - m["rss_start_mb"] for m in memory)
+    out["rss_ok"] = bool(out["rss_growth_mb"] < 5.0 and out["rss_max_mb"] < 200.0)
+    out.update(quiet.figures("quiet_"))
+    out.update(busy.figures("busy_"))
+    both = _Phase(None, sine)
+    both.late, both.compute = quiet.late + busy.late, quiet.compute + busy.compute
+    both.faults = quiet.faults + busy.faults
+    out.update(both.figures(""))
+    out["overruns"] = out["quiet_overruns"] + out["busy_overruns"]
     out["load_average_end"] = list(os.getloadavg())
     return out
 
@@ -278,7 +360,10 @@ def report(r: dict[str, Any]) -> str:
         v = r.get(p + "steal_ms", math.nan)
         return f"  steal {v:.0f} ms" if math.isfinite(v) else ""
 
-    lines = [f"control loop at {1.0 / r['period_s']:g} Hz, {r['seconds']:g} s per phase; "
+    rounds = r.get("rounds", 1)
+    taking = (f" in {rounds} rounds taking turns ({r['seconds'] / rounds:g} s each, order rotating)"
+              if rounds > 1 else "")
+    lines = [f"control loop at {1.0 / r['period_s']:g} Hz, {r['seconds']:g} s per condition{taking}; "
              f"load average {r['load_average_start'][0]:.2f} -> {r['load_average_end'][0]:.2f}",
              "real-time settings: " + "; ".join(r["realtime"]) +
              f"; loop on CPU {r.get('loop_cpus')}, front end on CPU {r.get('front_end_cpus')}",
@@ -298,7 +383,8 @@ def report(r: dict[str, Any]) -> str:
              f" (quiet {len(r['quiet_faults'])}, busy {len(r['busy_faults'])}; each reset and re-homed); "
              f"during set-up: {', '.join(r['setup_faults']) or 'none'}",
              f"control process RSS: {r['rss_start_mb']:.1f} MB at start, {r['rss_end_mb']:.1f} MB at end "
-             f"(growth {r['rss_growth_mb']:+.2f} MB), max {r['rss_max_mb']:.1f} MB; target growth < 5 MB and "
+             f"(growth {r['rss_growth_mb']:+.2f} MB{', the largest of any round' if rounds > 1 else ''}), "
+             f"max {r['rss_max_mb']:.1f} MB; target growth < 5 MB and "
              f"< 200 MB: {'met' if r['rss_ok'] else 'NOT met'}; kernels compiled in the loop: "
              f"{r['numba_compiled_in_loop']}; final state {r['final_state']}"]
     return "\n".join(lines)

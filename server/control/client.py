@@ -40,7 +40,7 @@ from server.control.recorder import Recorder, RunSummary
 from server.control.references import PlannedTrajectory, SliderGoal
 from server.control.safety import SafetyState
 from server.control.shm import DEFAULT_NAME, RingReader, SharedState
-from server.control.trajectories import plan
+from server.control.trajectories import PointToPoint, plan
 from server.errors import SharedStateError, TrajectoryError
 from server.model.robot import Robot
 
@@ -81,6 +81,7 @@ class LoopClient:
         self.robot = robot
         self._period: float | None = None
         self._fence = 0
+        self._warm_planner()
         self._beating = threading.Event()
         self._closed = threading.Event()
         self._thread: threading.Thread | None = None
@@ -89,6 +90,17 @@ class LoopClient:
             self._thread = threading.Thread(target=self._beat_forever, args=(heartbeat_interval,),
                                             name="prs3-heartbeat", daemon=True)
             self._thread.start()
+
+    def _warm_planner(self) -> None:
+        """Plan one short move now, before the heartbeat thread starts.
+
+        The planner's numba kernels load from the disk cache, or compile where it is stale,
+        holding the GIL meanwhile (seconds for a compilation): done on a front end's first
+        trajectory instead, that would silence the heartbeat thread for as long, and the loop
+        would park the platform.
+        """
+        z = self.robot.params.geometry.home_heave
+        plan(self.robot, PointToPoint((z, 0.0, 0.0), (z + 1e-3, 0.0, 0.0), 0.05), period=1e-3)
 
     # -- lifetime ----------------------------------------------------------------------------
     @classmethod

@@ -40,7 +40,7 @@ from server.control.reference_guard import JogLimiter, pose_code_function
 from server.control.references import (HoldSource, JogSource, PlannedTrajectory, PlaybackSource, ReferenceSource,
                                        SliderGoal, SliderMove)
 from server.control.registry import available_controllers, create_controller, normalize_name
-from server.control.realtime import resident_memory
+from server.control.realtime import numba_cache_counts, resident_memory
 from server.control.safety import OUTPUT_STATES, SafetyEvent, SafetyState, Supervisor
 from server.control.shm import SharedState
 from server.control.settings import LoopOptions
@@ -117,8 +117,9 @@ class ControlLoop:
         self.hw.read(0.0, self.period)
 
     def warm_up(self) -> None:
-        """Run every registered law once at the home pose, so that no compilation (numba) or
-        first-call cost lands inside a real-time period later."""
+        """Run every registered law, the workspace check and the jog path once at the home pose,
+        so that no compilation or cache load (numba) or first-call cost lands inside a
+        real-time period later (the process test checks that none happens in a session)."""
         from server.control.controller import JointReference
 
         home = np.asarray(self.robot.home.sliders)
@@ -134,6 +135,11 @@ class ControlLoop:
             law.reset()
             cycle.step(0.0, self.period, home, ref)
         self._code(*self.robot.params.workspace.heave_range[:1], 0.0, 0.0)
+        # the jog path (IK + the exact velocity problem at the jogged pose) once, at home
+        fk = self.robot.forward_kinematics(home)
+        jog = JogSource(self.robot, JogLimiter(self.robot.params), (fk.heave, fk.roll, fk.pitch))
+        jog.request((1e-3, 0.0, 0.0), 0.0)
+        jog.step(self.period, self.period)
 
     def shutdown(self) -> None:
         """0 V, amplifiers off, devices released."""
@@ -390,6 +396,7 @@ class ControlLoop:
                 "backend": self.robot.params.hardware.backend,
                 "source": self.source.name, "hardware": self.hw.state.value, "hardware_error": self.hw.last_error,
                 "period": self.period, "t": self.t, "startup": self.startup, "rss_mb": resident_memory()["rss"], "memory_mb": resident_memory(),
+                "numba": dict(zip(("cache_hits", "compiled"), numba_cache_counts())),
                 "timing": {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                            for k, v in self.timing.summary().items()}}
 

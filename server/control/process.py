@@ -25,13 +25,13 @@ from typing import Any
 import numpy as np
 
 from server.control.loop import ControlLoop, LoopOptions, TimingStats
-from server.control.realtime import disable_transparent_hugepages, resident_memory
+from server.control.realtime import disable_transparent_hugepages, numba_cache_counts, resident_memory
 from server.control.shm import SharedState
 from server.errors import SharedStateError
 from server.io.hardware import HardwareInterface
 from server.model.robot import Robot
 
-__all__ = ["LoopProcess", "PROCESS_ENVIRONMENT", "main", "numba_cache_counts", "serve"]
+__all__ = ["LoopProcess", "PROCESS_ENVIRONMENT", "main", "serve"]
 
 log = logging.getLogger("prs3.loop")
 
@@ -131,24 +131,6 @@ class _ReadyPipe:
             os.write(self.fd, b"1")
             os.close(self.fd)
             self.fd = -1
-
-
-def numba_cache_counts() -> tuple[int, int]:
-    """(kernels loaded from numba's disk cache, kernels compiled) in this process so far."""
-    try:
-        from numba.core.registry import CPUDispatcher
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return 0, 0
-    hits = compiled = 0
-    for name, module in list(sys.modules.items()):
-        if not name.startswith("server.") or module is None:
-            continue
-        for value in list(vars(module).values()):
-            if isinstance(value, CPUDispatcher):
-                stats = value.stats
-                hits += sum(stats.cache_hits.values())
-                compiled += sum(stats.cache_misses.values())
-    return hits, compiled
 
 
 def _warm(options: LoopOptions, *, open_hardware: bool) -> ControlLoop:

@@ -11,9 +11,11 @@ import ctypes.util
 import gc
 import logging
 import os
+import sys
 from dataclasses import dataclass
 
-__all__ = ["RealtimeReport", "configure_realtime", "disable_transparent_hugepages", "resident_memory"]
+__all__ = ["RealtimeReport", "configure_realtime", "disable_transparent_hugepages", "numba_cache_counts",
+           "resident_memory"]
 
 log = logging.getLogger("prs3.realtime")
 
@@ -141,3 +143,30 @@ def resident_memory() -> dict[str, float]:
     except OSError:
         pass
     return out
+
+
+_DISPATCHERS: tuple[int, list] = (-1, [])
+
+
+def numba_cache_counts() -> tuple[int, int]:
+    """(kernels loaded from numba's disk cache, kernels compiled) in this process so far.
+
+    Counts the dispatchers of the ``server`` package (found once per change of the set of
+    imported modules, so that calling it between control periods stays cheap).
+    """
+    global _DISPATCHERS
+    try:
+        from numba.core.registry import CPUDispatcher
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return 0, 0
+    if _DISPATCHERS[0] != len(sys.modules):
+        found = {id(value): value for name, module in list(sys.modules.items())
+                 if name.startswith("server.") and module is not None
+                 for value in list(vars(module).values()) if isinstance(value, CPUDispatcher)}
+        _DISPATCHERS = (len(sys.modules), list(found.values()))
+    hits = compiled = 0
+    for dispatcher in _DISPATCHERS[1]:
+        stats = dispatcher.stats
+        hits += sum(stats.cache_hits.values())
+        compiled += sum(stats.cache_misses.values())
+    return hits, compiled
