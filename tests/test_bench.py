@@ -45,7 +45,7 @@ def test_supervision_benchmark_times_each_per_cycle_call(robot):
     r = supervision.run(robot, n=300)
     labels = set(r["calls"])
     assert {"hardware read+set_command+write", "supervisor.update+gate", "shm publish",
-            "commands drain (empty queue)"} <= labels
+            "commands drain (empty queue)", "status query answered by the loop"} <= labels
     for st in r["calls"].values():
         assert 0 < st["median_us"] <= st["p99_us"] <= st["max_us"]
     assert all(label in supervision.report(r) for label in labels)

@@ -300,8 +300,9 @@ def test_commands_leave_no_reference_cycles_with_the_collector_off():
                                 fade=0.2), period=loop.period)
         off = plan(ROBOT, PointToPoint((0.47, 0.0, 0.0), (0.46, 0.0, 0.0), 0.5), period=loop.period)
 
-        def send(cmd: C.Command) -> C.Reply:
-            return loop.submit(pickle.loads(pickle.dumps(cmd)))
+        def send(cmd: C.Command) -> C.Reply:  # as the process does: unpickled, prechecked, submitted
+            item = loop.precheck(pickle.loads(pickle.dumps(cmd)))
+            return item if isinstance(item, C.Reject) else loop.submit(item)
 
         def session() -> None:
             ok(send(C.RunTrajectory(trajectory=PlannedTrajectory(sine, "sine"), description="sine")))
@@ -416,3 +417,33 @@ def test_a_front_end_that_never_reads_its_answers_cannot_block_the_drain():
             other.close()
     finally:
         server.close()
+
+
+def test_precheck_checks_every_sample_before_the_loop_sees_the_command():
+    """The receiving thread's precheck checks all samples of a planned trajectory and refuses an
+    unplanned one; the loop then checks only the start. A plan it did not check (a forged one) the
+    loop still checks in full."""
+    from server.control.references import PlannedTrajectory
+
+    from server.control.trajectories import plan
+
+    loop = ready_at_home()
+    planned = PlannedTrajectory(plan(ROBOT, PointToPoint((0.45, 0.0, 0.0), (0.46, 0.0, 0.0), 0.5), period=loop.period))
+    cmd = C.RunTrajectory(trajectory=planned, description="p2p", id=7)
+    pre = loop.precheck(cmd)
+    assert isinstance(pre, C.RunTrajectory) and pre.id == 7 and pre.description == "p2p"
+    assert isinstance(pre.trajectory, PlannedTrajectory) and loop._checked[id(pre.trajectory.joint)] is pre.trajectory.joint
+    bad = loop.precheck(C.RunTrajectory(trajectory=PointToPoint((0.45, 0.0, 0.0), (0.46, 0.0, 0.0), 1.0), id=8))
+    assert isinstance(bad, C.Reject) and bad.id == 8 and "not planned" in bad.reason
+    jog = C.Jog(rates=(0.0, 0.0, 0.0))
+    assert loop.precheck(jog) is jog
+    joint = pre.trajectory.joint
+    position = joint.position.copy()
+    position[len(joint) // 2, 0] = math.nan
+    forged = PlannedTrajectory(dataclasses.replace(joint, position=position), "forged")
+    reply = loop.submit(C.RunTrajectory(trajectory=forged))
+    assert not reply.accepted and "non-finite" in reply.reason
+    assert isinstance(loop.precheck(C.RunTrajectory(trajectory=forged)), C.Reject)
+    ok(loop.submit(pre))
+    loop.run_for(800)
+    assert loop.supervisor.state is S.READY and abs(loop._pose[0] - 0.46) < 1e-3

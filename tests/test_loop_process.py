@@ -19,6 +19,7 @@ from server.control.recorder import read_run
 from server.control.safety import SafetyState as S
 from server.control.trajectories import PointToPoint
 from server.model import load_robot
+from server.errors import SharedStateError
 
 ROBOT = load_robot()
 HOME = ROBOT.home.sliders
@@ -75,6 +76,27 @@ def test_nan_gain_and_bad_trajectory_are_rejected_with_reasons(client):
     reply = client.run_trajectory(PointToPoint((0.45, 0.0, 0.0), (0.45, 0.6, 0.0), 1.0))
     assert not reply.accepted and "leaves the workspace" in reply.reason
     assert client.safety_state() is S.READY
+
+
+def test_long_planned_trajectory_is_checked_off_the_loop_thread_and_unplanned_ones_refused(client):
+    """A 120 s multi-sine (120 001 samples, planned on the front end): the loop's receiving thread
+    checks every sample and the loop plays it without a fault. A task trajectory sent unplanned
+    is refused with the reason (planning is the front end's work)."""
+    from server.control import commands as C
+    from server.control.trajectories import MultiSine, SineComponent
+
+    to_ready_at_home(client)
+    home = (0.45, 0.0, 0.0)
+    sines = MultiSine(home, [SineComponent("heave", 0.005, 0.3), SineComponent("roll", 0.02, 0.2)],
+                      duration=120.0, fade=1.0)
+    ok(client.run_trajectory(sines, "long"))
+    client.wait_state("running", 2)
+    time.sleep(1.0)
+    assert client.safety_state() is S.RUNNING, client.status()["cause"]
+    ok(client.stop_motion())
+    client.wait_state("ready", 5)
+    reply = client.send(C.RunTrajectory(trajectory=PointToPoint(home, (0.46, 0.0, 0.0), 1.0)))
+    assert not reply.accepted and "not planned" in reply.reason and "LoopClient.run_trajectory" in reply.reason
 
 
 def test_snapshots_are_never_torn_under_concurrent_reads(client):
@@ -273,3 +295,10 @@ def test_command_threads_run_below_the_loop_on_its_cpu(client):
     for t in commands:
         assert _sched(pid, t) == (os.SCHED_FIFO, prio - 1), names[t]
         assert os.sched_getaffinity(t) == loop_cpus, names[t]
+
+
+def test_a_loop_that_cannot_start_says_so_with_its_exit_code(tmp_path):
+    """A robot file that does not exist: the process exits, and start() raises (no hang)."""
+    with pytest.raises(SharedStateError, match=r"did not start \(exit code 1\)"):
+        LoopClient.start(LoopOptions(name=f"prs3_tbad{os.getpid()}", robot_file=str(tmp_path / "missing.toml")),
+                         startup_timeout=60.0)

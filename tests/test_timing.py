@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from server.control.timing import Histogram, PeriodicTimer
+from server.control.timing import Histogram, PeriodicTimer, percentile_of
 
 
 class FakeClock:
@@ -63,6 +63,20 @@ def test_histogram_percentiles():
     assert h.max_us == pytest.approx(data.max())
     assert h.fraction_above(100.0) == pytest.approx((data >= 101).mean(), abs=0.01)
     assert math.isnan(Histogram().percentile(50))
+
+
+def test_histogram_blocks_give_the_flat_histograms_answers():
+    """The blocked percentile and count_above equal the flat cumulative-sum answers (every q, every
+    threshold, block edges and the overflow bin included)."""
+    rng = np.random.default_rng(3)
+    h = Histogram(limit_us=1000)
+    for v in np.concatenate([rng.exponential(150.0, 5000), [0.0, 127.0, 128.0, 255.5, 999.0, 1000.0, 5e4]]):
+        h.add(float(v))
+    for q in np.linspace(0.01, 100.0, 397):
+        assert h.percentile(q) == percentile_of(h.counts, q), q
+    for x in list(range(0, 1002, 7)) + [126, 127, 128, 255, 256, 999, 1000]:
+        assert h.count_above(x) == int(h.counts[min(x + 1, 1001):].sum()), x
+    assert h.blocks.sum() == h.counts.sum() == h.total
 
 
 def test_real_timer_runs_short_periods():

@@ -106,7 +106,25 @@ def measure(params: RobotParams | None = None, *, n: int = 100_000) -> dict[str,
         out["commands drain (empty queue)"] = time_calls(lambda k: channel.drain(lambda c: None), n)
     finally:
         channel.close()
+    out["status query answered by the loop"] = _status_answer(p, max(200, n // 100))
     return out
+
+
+def _status_answer(p: RobotParams, n: int) -> Stats:
+    """What a front end's status() costs the loop between two periods: the status dict (timing
+    summary, memory, numba counts) and its JSON, after 10 s of cycles on the virtual robot."""
+    import json
+
+    from server.control.loop import ControlLoop, LoopOptions
+    from server.io.homing import parked_sliders
+    from server.io.sim import SimHardware
+
+    robot = Robot(p)
+    loop = ControlLoop(robot, SimHardware(p, seed=0, start=parked_sliders(p)), LoopOptions())
+    loop.start()
+    loop.warm_up()
+    loop.run_for(10_000)
+    return time_calls(lambda k: json.dumps(loop.status()), n)
 
 
 if __name__ == "__main__":

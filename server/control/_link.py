@@ -11,6 +11,14 @@ Answering never blocks either: a front end that sends commands but does not read
 answers fills its socket's buffer (a few hundred answers), after which a plain ``send``
 would wait for it, and so would the loop. The loop only sends when the socket has room
 (poll, zero timeout); otherwise it drops that front end's connection (it can reconnect).
+
+Work on a command that takes longer than a period is done by the receiving thread, not the
+loop: the loop's ``precheck`` (checking every sample of a planned trajectory) runs there
+before the command is queued; the receiving threads run below the loop's priority, on its
+CPU, only while it sleeps (:meth:`CommandServer.set_thread_policy`). Never more than tens of
+ms of it: real-time threads together may use 95% of a CPU per second
+(``sched_rt_runtime_us``); beyond that the kernel stops them all, the loop too, for the rest
+of the second.
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ import tempfile
 import threading
 from multiprocessing.connection import Client, Connection, Listener
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 from server.control.commands import Ack, Command, Handler, Reject, Reply, check
@@ -43,9 +52,15 @@ class CommandServer:
 
     ``drain(handler)`` has the semantics of :meth:`CommandChannel.drain`, so the loop works
     with either.
+
+    Attributes:
+        precheck: called by the receiving thread on each command before it is queued; returns
+            the command to queue (possibly replaced) or a Reject to answer. An exception it
+            raises is answered as a Reject with its message.
     """
 
     def __init__(self, name: str) -> None:
+        self.precheck: Callable[[Any], Any] | None = None
         self.path = socket_path(name)
         try:
             self.path.unlink()  # a crashed loop's socket; the shared block's create() guards the name
@@ -104,6 +119,13 @@ class CommandServer:
             except Exception as exc:  # an unpicklable item: answer it, keep the connection
                 self._queue.put((Reject(-1, "unknown", f"malformed command: {exc}"), conn))
                 continue
+            precheck = self.precheck
+            if precheck is not None:
+                try:
+                    item = precheck(item)
+                except Exception as exc:  # noqa: BLE001 - answered, never raised into the loop
+                    item = Reject(getattr(item, "id", -1) if isinstance(getattr(item, "id", -1), int) else -1,
+                                  str(getattr(item, "kind", "unknown")), f"command check failed: {exc}")
             self._queue.put((item, conn))
         try:
             self._conns.remove(conn)

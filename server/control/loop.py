@@ -85,6 +85,8 @@ class ControlLoop:
         self.supervisor = Supervisor(self.limits, on_event=self._on_event)
         self.registry = available_controllers(o.controller_files)
         self.controller_names = list(self.registry)
+        self._checked: weakref.WeakValueDictionary[int, JointTrajectory] = weakref.WeakValueDictionary()
+        """Plans that :meth:`precheck` checked in this process, by id (a sender cannot mark one)."""
         controller = create_controller(o.controller, self.model, params, o.gains, files=o.controller_files)
         self.cycle = ControlCycle(robot, controller)
         self._code = pose_code_function(params)
@@ -389,13 +391,14 @@ class ControlLoop:
         ``controller`` field); ``states`` the safety states by their ``state`` code.
         """
         ctl = self.cycle.controller
+        memory = resident_memory()
         return {"state": self.supervisor.state.value, "cause": self.supervisor.cause, "homed": self.supervisor.homed,
                 "controller": ctl.name, "gains": {k: v.tolist() for k, v in ctl.gains.items()},
                 "controllers": list(self.controller_names), "states": [s.value for s in SafetyState],
                 "robot_file": self.options.robot_file, "model_file": self.options.model_file,
                 "backend": self.robot.params.hardware.backend,
                 "source": self.source.name, "hardware": self.hw.state.value, "hardware_error": self.hw.last_error,
-                "period": self.period, "t": self.t, "startup": self.startup, "rss_mb": resident_memory()["rss"], "memory_mb": resident_memory(),
+                "period": self.period, "t": self.t, "startup": self.startup, "rss_mb": memory["rss"], "memory_mb": memory,
                 "numba": dict(zip(("cache_hits", "compiled"), numba_cache_counts())),
                 "timing": {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                            for k, v in self.timing.summary().items()}}
@@ -543,6 +546,43 @@ class ControlLoop:
         self.source = source
         return None
 
+    def precheck(self, item: Any) -> Any:
+        """The long part of a trajectory command, done before it reaches the loop's thread.
+
+        Called by the command server's receiving thread (:attr:`CommandServer.precheck`):
+        every sample of a planned trajectory is checked there (its grid, finite numbers, soft
+        stroke, slider speed: a 10-minute plan takes tens of ms, longer than the hardware
+        watchdog allows a period). The loop then checks only what depends on the moment
+        (state, start next to the current reference). A task trajectory that is not planned
+        yet is refused: planning a long one takes seconds of CPU, and the receiving threads run
+        at a real-time priority on the loop's CPU, where that much would have the kernel
+        throttle every real-time thread on it, the loop included (``sched_rt_runtime_us``).
+        :meth:`LoopClient.run_trajectory` plans on the front end. Other commands pass
+        unchanged. Returns the command or a Reject.
+        """
+        if not isinstance(item, C.RunTrajectory):
+            return item
+        checked = C.check(item)
+        if isinstance(checked, C.Reject) or isinstance(item.trajectory, SliderGoal):
+            return checked
+        if not isinstance(item.trajectory, (PlannedTrajectory, JointTrajectory)):
+            return C.Reject(item.id, item.kind, f"trajectory {type(item.trajectory).__name__} is not planned: the loop "
+                            "takes planned trajectories only (LoopClient.run_trajectory plans and checks one on the "
+                            "front end, then sends it)")
+        joint = self._joint_of(item.trajectory)
+        why = self._check_plan(joint)
+        if why:
+            return C.Reject(item.id, item.kind, why)
+        self._checked[id(joint)] = joint
+        return replace(item, trajectory=PlannedTrajectory(joint, item.description))
+
+    def _joint_of(self, traj: Any) -> JointTrajectory:
+        if isinstance(traj, PlannedTrajectory):
+            return traj.joint
+        if isinstance(traj, JointTrajectory):
+            return traj
+        return plan(self.robot, traj, period=self.period)  # TrajectoryError names time, pose and limit
+
     def _on_trajectory(self, cmd: C.RunTrajectory) -> str | None:
         why = self._state_is(S.READY, action="a trajectory")
         if why:
@@ -550,9 +590,9 @@ class ControlLoop:
         traj = cmd.trajectory
         if isinstance(traj, SliderGoal):
             return self._slider_goal(traj, cmd.description)
-        joint = traj.joint if isinstance(traj, PlannedTrajectory) else traj if isinstance(traj, JointTrajectory) \
-            else plan(self.robot, traj, period=self.period)  # TrajectoryError names time, pose and limit
-        why = self._check_joint(joint)
+        joint = self._joint_of(traj)
+        prechecked = self._checked.get(id(joint)) is joint
+        why = ("" if prechecked else self._check_plan(joint)) or self._check_start(joint)
         if why:
             return why
         decision = self.supervisor.request(S.RUNNING, t=self.t, reason=f"trajectory {cmd.description}".strip())
@@ -576,8 +616,8 @@ class ControlLoop:
                                  min_duration=goal.duration)
         return None
 
-    def _check_joint(self, joint: JointTrajectory) -> str:
-        """A planned trajectory the loop may play: its grid, its numbers, its start."""
+    def _check_plan(self, joint: JointTrajectory) -> str:
+        """A planned trajectory the loop may play: its grid, its numbers, stroke and speed."""
         if abs(joint.period - self.period) > 1e-12:
             return f"trajectory planned at period {joint.period:g} s; the loop runs at {self.period:g} s"
         q = joint.position
@@ -589,6 +629,11 @@ class ControlLoop:
         vmax = float(np.abs(joint.velocity).max())
         if vmax > self.limits.max_slider_speed:
             return f"trajectory slider speed {vmax:.4g} m/s exceeds {self.limits.max_slider_speed:.4g} m/s"
+        return ""
+
+    def _check_start(self, joint: JointTrajectory) -> str:
+        """The trajectory starts at the current reference (within the tolerance)."""
+        q = joint.position
         gap = float(np.abs(q[0] - np.asarray(self._ref)).max())
         tol = self.options.trajectory_start_tolerance
         if not gap <= tol:

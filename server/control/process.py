@@ -27,7 +27,7 @@ import numpy as np
 from server.control.loop import ControlLoop, LoopOptions, TimingStats
 from server.control.realtime import disable_transparent_hugepages, numba_cache_counts, resident_memory
 from server.control.shm import SharedState
-from server.errors import SharedStateError
+from server.errors import Prs3Error, SharedStateError
 from server.io.hardware import HardwareInterface
 from server.model.robot import Robot
 
@@ -65,8 +65,11 @@ class LoopProcess:
             os.close(write_fd)
         try:
             assert self._popen.stdin is not None
-            self._popen.stdin.write(pickle.dumps(options))
-            self._popen.stdin.close()
+            try:
+                self._popen.stdin.write(pickle.dumps(options))
+                self._popen.stdin.close()
+            except BrokenPipeError:  # it died at once: _wait_ready reports its exit code
+                pass
             self._wait_ready(read_fd, startup_timeout)
         finally:
             os.close(read_fd)
@@ -145,7 +148,7 @@ def _warm(options: LoopOptions, *, open_hardware: bool) -> ControlLoop:
     return loop
 
 
-def _prime_cache(options: LoopOptions) -> None:
+def _prime_cache(options: LoopOptions, backend: str) -> None:
     """Warm numba's disk cache in a forked child (see :attr:`LoopOptions.prime_cache`).
 
     Forked before this process has built anything, so the child shares the imported modules
@@ -159,7 +162,7 @@ def _prime_cache(options: LoopOptions) -> None:
     if pid == 0:  # child: compile into the cache, then leave without any cleanup of the parent's
         code = 1
         try:
-            sim = _robot_backend(options) != "comedi"
+            sim = backend != "comedi"
             _warm(options, open_hardware=sim)
             code = 0 if numba_cache_counts()[1] == 0 else 3
         except BaseException:  # noqa: BLE001 - the parent builds again and reports the error
@@ -173,12 +176,6 @@ def _prime_cache(options: LoopOptions) -> None:
                  time.monotonic() - t0)
     elif code != 0:
         log.warning("numba cache priming process exited with %d; the loop builds on its own", code)
-
-
-def _robot_backend(options: LoopOptions) -> str:
-    from server.model import load_robot
-
-    return load_robot(options.robot_file).params.hardware.backend
 
 
 def _build(options: LoopOptions) -> tuple[Robot, HardwareInterface, Any]:
@@ -225,13 +222,17 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
     from server.control.realtime import configure_realtime
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    from server.model.params import load_params
+
+    params = load_params(options.robot_file)  # a bad robot file is one error line, before anything else
     if options.prime_cache:
-        _prime_cache(options)
+        _prime_cache(options, params.hardware.backend)
     robot, hw, model = _build(options)
     shm = SharedState.create(options.name, capacity=options.capacity, replace=options.replace_stale)
     _prefault(shm)
     server = CommandServer(options.name)
     loop = ControlLoop(robot, hw, options, shm=shm, commands=server, model=model)
+    server.precheck = loop.precheck  # plans and whole-trajectory checks in the receiving threads
     signal.signal(signal.SIGTERM, loop.request_stop)
     signal.signal(signal.SIGINT, loop.request_stop)
     try:
@@ -278,7 +279,11 @@ def main(argv: list[str] | None = None) -> int:
     options = pickle.loads(sys.stdin.buffer.read())
     if not isinstance(options, LoopOptions):
         raise SystemExit(f"stdin: expected pickled LoopOptions, got {type(options).__name__}")
-    return serve(options, ready=_ReadyPipe(args.ready_fd) if args.ready_fd >= 0 else None)
+    try:
+        return serve(options, ready=_ReadyPipe(args.ready_fd) if args.ready_fd >= 0 else None)
+    except Prs3Error as exc:  # a bad robot or model file, a card that cannot be opened: one line
+        log.error("control loop %r not started: %s", options.name, exc)
+        return 1
 
 
 if __name__ == "__main__":

@@ -18,18 +18,25 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["Histogram", "PeriodicTimer", "STAGES", "TimingStats", "TimingSummary", "Wakeup"]
+__all__ = ["Histogram", "PeriodicTimer", "STAGES", "TimingStats", "TimingSummary", "Wakeup", "percentile_of"]
 
 
 class Histogram:
     """Counts of durations in 1 µs bins up to ``limit_us``; larger ones land in the last bin.
 
+    The bins are also counted in blocks of :attr:`BLOCK` µs, so that a percentile costs a
+    cumulative sum over the blocks and one over a block's bins (a few µs), not one over every
+    bin: the loop answers a status query between two periods.
+
     Args:
         limit_us: top of the binned range [µs].
     """
 
+    BLOCK = 128
+
     def __init__(self, limit_us: int = 20000) -> None:
         self.counts = np.zeros(limit_us + 1, dtype=np.int64)
+        self.blocks = np.zeros(limit_us // self.BLOCK + 1, dtype=np.int64)
         self.max_us = 0.0
         self.total = 0
 
@@ -38,24 +45,48 @@ class Histogram:
         v = value_us if value_us > 0.0 else 0.0
         i = int(v)
         last = self.counts.shape[0] - 1
-        self.counts[i if i < last else last] += 1
+        if i > last:
+            i = last
+        self.counts[i] += 1
+        self.blocks[i // self.BLOCK] += 1
         self.total += 1
         if v > self.max_us:
             self.max_us = v
 
     def percentile(self, q: float) -> float:
         """The q-th percentile [µs] (bin upper edge), NaN when empty."""
-        return percentile_of(self.counts, q)
+        return self.percentiles(q)[0]
+
+    def percentiles(self, *qs: float) -> tuple[float, ...]:
+        """Several percentiles [µs] at once (one cumulative sum over the blocks), NaN when empty."""
+        if self.total == 0:
+            return tuple(math.nan for _ in qs)
+        cum = np.cumsum(self.blocks)
+        out = []
+        for q in qs:
+            rank = max(1, math.ceil(q / 100.0 * self.total))
+            k = int(np.searchsorted(cum, rank))
+            before = int(cum[k - 1]) if k else 0
+            start = k * self.BLOCK
+            fine = np.cumsum(self.counts[start:start + self.BLOCK])
+            out.append(float(start + int(np.searchsorted(fine, rank - before)) + 1))
+        return tuple(out)
+
+    def count_above(self, value_us: float) -> int:
+        """How many recorded durations lie above ``value_us`` (whole µs)."""
+        i = min(int(value_us) + 1, self.counts.shape[0])
+        k = -(-i // self.BLOCK)  # first whole block at or above bin i
+        return int(self.counts[i:k * self.BLOCK].sum() + self.blocks[k:].sum())
 
     def fraction_above(self, value_us: float) -> float:
         """Share of recorded durations above ``value_us``."""
         if self.total == 0:
             return math.nan
-        i = min(int(value_us) + 1, self.counts.shape[0])
-        return float(self.counts[i:].sum()) / self.total
+        return self.count_above(value_us) / self.total
 
     def reset(self) -> None:
         self.counts[:] = 0
+        self.blocks[:] = 0
         self.max_us = 0.0
         self.total = 0
 
@@ -155,7 +186,7 @@ class PeriodicTimer:
     def summary(self) -> TimingSummary:
         """Jitter percentiles and counts so far."""
         j = self.jitter
-        late2 = int(round(j.fraction_above(2000.0) * j.total)) if j.total else 0
+        late2 = j.count_above(2000.0)
         return TimingSummary(self.cycles, self.overruns, j.percentile(50), j.percentile(99), j.max_us, late2)
 
 
@@ -175,11 +206,11 @@ class TimingStats:
     def summary(self) -> dict[str, float]:
         """jitter_p50/p99/max_us, late_over_2ms, overruns, cycles and <stage>_p50/p99/max_us."""
         j = self.jitter
+        j50, j99 = j.percentiles(50, 99)
         out = {"cycles": float(self.cycles), "overruns": float(self.overruns),
-               "jitter_p50_us": j.percentile(50), "jitter_p99_us": j.percentile(99), "jitter_max_us": j.max_us,
-               "late_over_2ms": float(j.counts[2001:].sum())}
+               "jitter_p50_us": j50, "jitter_p99_us": j99, "jitter_max_us": j.max_us,
+               "late_over_2ms": float(j.count_above(2000.0))}
         for name, h in self.stages.items():
-            out[f"{name}_p50_us"] = percentile_of(h.counts, 50)
-            out[f"{name}_p99_us"] = percentile_of(h.counts, 99)
+            out[f"{name}_p50_us"], out[f"{name}_p99_us"] = h.percentiles(50, 99)
             out[f"{name}_max_us"] = h.max_us
         return out
