@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 
 from server.control.loop import ControlLoop, LoopOptions, TimingStats
-from server.control.realtime import disable_transparent_hugepages, numba_cache_counts, resident_memory
+from server.control.realtime import (disable_transparent_hugepages, numba_cache_counts, release_code_pages,
+                                     resident_memory)
 from server.control.shm import SharedState
 from server.errors import Prs3Error, SharedStateError
 from server.io.hardware import HardwareInterface
@@ -238,7 +239,10 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
     try:
         loop.start()
         loop.warm_up()
-        loop.step(0.0, loop.period)  # warm every path once before the deadlines start
+        released = release_code_pages()  # start-up's code (LLVM linking the kernels) leaves
+        loop.warm_up()
+        loop.step(0.0, loop.period)  # warm every path once (again) before the deadlines start
+        log.info("start-up code pages released: %.1f MB", released)
         loop.timing = TimingStats()
         hits, compiled = numba_cache_counts()
         loop.startup = {"numba_cache_hits": hits, "numba_compiled": compiled, "rss_mb_warm": resident_memory()["rss"]}

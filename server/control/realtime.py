@@ -15,7 +15,7 @@ import sys
 from dataclasses import dataclass
 
 __all__ = ["RealtimeReport", "configure_realtime", "disable_transparent_hugepages", "numba_cache_counts",
-           "resident_memory"]
+           "release_code_pages", "resident_memory"]
 
 log = logging.getLogger("prs3.realtime")
 
@@ -23,6 +23,7 @@ _MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
 _EINVAL = 22
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 _PR_SET_THP_DISABLE = 41
+_MADV_DONTNEED = 4
 MMAP_THRESHOLD = 128 * 1024
 """Blocks at least this large [bytes] get their own mapping, returned to the OS when freed."""
 
@@ -170,3 +171,42 @@ def numba_cache_counts() -> tuple[int, int]:
         hits += sum(stats.cache_hits.values())
         compiled += sum(stats.cache_misses.values())
     return hits, compiled
+
+
+def release_code_pages() -> float:
+    """Unmap this process's resident read-only library pages; returns the memory freed [MB].
+
+    Start-up runs code the control loop never runs again: above all LLVM, which numba uses
+    to link its cached kernels (tens of MB of its code and tables become resident). How much
+    of a library stays mapped after that depends on the page cache, not on us: a library
+    installed a minute ago is cached whole and every fault maps its neighbours too (seen:
+    LLVM 69 MB resident from an older install, 108 MB from a fresh one). This drops, with
+    ``madvise(MADV_DONTNEED)``, every file-backed read-only mapping (``r-xp``, ``r--p``) that
+    holds no page of its own (smaps ``Anonymous: 0``; a relocated RELRO segment does, and is
+    kept): such pages were never written, stay in the page cache, and whatever the loop runs
+    afterwards faults back in at once (a minor fault, no disk read). Call it after start-up,
+    then run a warm-up pass, then ``mlockall``. Data and anonymous mappings are left alone.
+    Returns 0.0 where /proc or madvise is missing.
+    """
+    before = resident_memory()["rss"]
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        libc.madvise.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+        with open("/proc/self/smaps") as f:
+            lines = f.read().splitlines()
+    except (OSError, AttributeError):
+        return 0.0
+    candidates: list[tuple[int, int]] = []
+    span: tuple[int, int] | None = None
+    for line in lines:
+        parts = line.split(maxsplit=5)
+        if parts and not parts[0].endswith(":"):  # a mapping's header line
+            readonly = len(parts) == 6 and parts[1] in ("r-xp", "r--p") and parts[5].startswith("/")
+            span = tuple(int(x, 16) for x in parts[0].split("-")) if readonly else None  # type: ignore[assignment]
+        elif span is not None and parts[0] == "Anonymous:":
+            if int(parts[1]) == 0:
+                candidates.append(span)
+            span = None
+    for start, end in candidates:
+        libc.madvise(start, end - start, _MADV_DONTNEED)
+    return max(0.0, before - resident_memory()["rss"])
