@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from server.control.realtime import resident_memory
 from server.model import Robot
 
 __all__ = ["report", "run"]
@@ -67,13 +68,6 @@ def _jitter(late: np.ndarray, prefix: str = "") -> dict[str, float]:
     return {f"{prefix}jitter_p50_us": float(np.percentile(us, 50)), f"{prefix}jitter_p99_us": float(np.percentile(us, 99)),
             f"{prefix}jitter_max_us": float(us.max()), f"{prefix}late_over_2ms": int(np.sum(us > 2000.0)),
             f"{prefix}cycles": int(us.size)}
-
-
-def _rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024.0
-    return math.nan
 
 
 def _steal_ms() -> dict[int, float]:
@@ -149,7 +143,7 @@ class _Phase:
         from server.control.safety import SafetyState
 
         c = self.client
-        self.rss.append(_rss_mb(c.state.owner_pid))
+        self.rss.append(resident_memory(c.state.owner_pid)["rss"])
         state = c.safety_state()
         if state is SafetyState.READY:
             c.run_trajectory(self.trajectory, "bench sine")
@@ -256,7 +250,7 @@ def _loop_round(robot: Robot, seconds: float, order: tuple[str, str], quiet: _Ph
         out["loop_cpus"] = sorted(os.sched_getaffinity(pid))
         out.setdefault("setup_faults", []).extend(_to_ready(client))
         loop_cpu = max(out["loop_cpus"])
-        rss = [_rss_mb(pid)]
+        rss = [resident_memory(pid)["rss"]]
         mem: dict[str, float] = {"rss_start_mb": rss[0]}
         for phase_name in order:
             phase = quiet if phase_name == "quiet" else busy
@@ -268,7 +262,7 @@ def _loop_round(robot: Robot, seconds: float, order: tuple[str, str], quiet: _Ph
                 for key, v in _busy(phase, seconds, tmp / f"bench_{k}.parquet").items():
                     out[key] = out.get(key, 0) + v
             mem[f"{phase_name}_steal_ms"] = _steal_since(steal0, loop_cpu)
-        mem["rss_end_mb"] = _rss_mb(pid)
+        mem["rss_end_mb"] = resident_memory(pid)["rss"]
         mem["rss_max_mb"] = max(rss + [mem["rss_end_mb"]])
         status = client.status()
         out["numba_compiled_in_loop"] = out.get("numba_compiled_in_loop", 0) + int(status["numba"]["compiled"])
@@ -279,6 +273,12 @@ def _loop_round(robot: Robot, seconds: float, order: tuple[str, str], quiet: _Ph
         client.stop()
         _set_affinity(cpus)  # the next bare loop must be free to take the loop's CPU
     return mem
+
+
+_ROUND_ORDERS: tuple[tuple[bool, tuple[str, str]], ...] = (
+    (True, ("quiet", "busy")), (False, ("quiet", "busy")), (False, ("busy", "quiet")))
+"""Round k % 3: (bare loop first?, the loop phases in order). The bare loop needs the loop's
+CPU to itself, so it runs before or after the round's control process."""
 
 
 def run(robot: Robot, *, seconds: float = 60.0, rounds: int = 1) -> dict[str, Any]:
@@ -307,28 +307,26 @@ def run(robot: Robot, *, seconds: float = 60.0, rounds: int = 1) -> dict[str, An
     bare_overruns = 0
     steal = {"bare": 0.0, "quiet": 0.0, "busy": 0.0}
     memory: list[dict[str, float]] = []
-    orders = [("bare", "quiet", "busy"), ("quiet", "busy", "bare"), ("busy", "bare", "quiet")]
+
+    def bare_round() -> None:
+        nonlocal bare_overruns
+        got, late, st = _bare_round(each, period)
+        bare_late.append(late)
+        bare_overruns += got["overruns"]
+        steal["bare"] += st
+        out["realtime"] = got["realtime"]
+
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(rounds):
-            order = orders[k % 3] if rounds > 1 else orders[0]
-            loop_order = tuple(p for p in order if p != "bare")
-            loop_first = order[0] != "bare"
-            if not loop_first:
-                got, late, st = _bare_round(each, period)
-                bare_late.append(late)
-                bare_overruns += got["overruns"]
-                steal["bare"] += st
-                out["realtime"] = got["realtime"]
-            mem = _loop_round(robot, each, loop_order, quiet, busy, Path(tmp), k, out)  # type: ignore[arg-type]
+            bare_first, loop_order = _ROUND_ORDERS[k % 3] if rounds > 1 else _ROUND_ORDERS[0]
+            if bare_first:
+                bare_round()
+            mem = _loop_round(robot, each, loop_order, quiet, busy, Path(tmp), k, out)
             memory.append(mem)
             steal["quiet"] += mem.pop("quiet_steal_ms")
             steal["busy"] += mem.pop("busy_steal_ms")
-            if loop_first:
-                got, late, st = _bare_round(each, period)
-                bare_late.append(late)
-                bare_overruns += got["overruns"]
-                steal["bare"] += st
-                out["realtime"] = got["realtime"]
+            if not bare_first:
+                bare_round()
     out.update(_jitter(np.concatenate(bare_late), "bare_"))
     out["bare_overruns"] = bare_overruns
     for name, v in steal.items():

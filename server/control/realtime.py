@@ -131,12 +131,13 @@ def disable_transparent_hugepages() -> bool:
     return False
 
 
-def resident_memory() -> dict[str, float]:
-    """This process's resident memory [MB]: ``rss`` = ``anon`` + ``file`` + ``shmem`` (NaN without /proc)."""
+def resident_memory(pid: int | None = None) -> dict[str, float]:
+    """Resident memory [MB] of this process (or ``pid``): ``rss`` = ``anon`` + ``file`` + ``shmem``
+    (NaN without /proc, or once the process is gone)."""
     keys = {"VmRSS:": "rss", "RssAnon:": "anon", "RssFile:": "file", "RssShmem:": "shmem"}
     out = dict.fromkeys(keys.values(), float("nan"))
     try:
-        with open("/proc/self/status") as f:
+        with open(f"/proc/{'self' if pid is None else int(pid)}/status") as f:
             for line in f:
                 key = keys.get(line.split(":", 1)[0] + ":")
                 if key is not None:
