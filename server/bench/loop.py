@@ -41,15 +41,15 @@ from typing import Any
 
 import numpy as np
 
-from server.control.realtime import resident_memory
+from server.control.runtime.realtime import resident_memory
 from server.model import Robot
 
 __all__ = ["report", "run"]
 
 
 def _bare(seconds: float, period: float, out: Any) -> None:
-    from server.control.realtime import configure_realtime
-    from server.control.timing import PeriodicTimer
+    from server.control.runtime.realtime import configure_realtime
+    from server.control.runtime.timing import PeriodicTimer
 
     report = configure_realtime()
     timer = PeriodicTimer(period)
@@ -140,7 +140,7 @@ class _Phase:
             self._last_overruns = int(counts[-1])
 
     def keep_moving(self) -> None:
-        from server.control.safety import SafetyState
+        from server.control.safety.supervisor import SafetyState
 
         c = self.client
         self.rss.append(resident_memory(c.state.owner_pid)["rss"])
@@ -167,7 +167,7 @@ class _Phase:
 def _to_ready(client: Any, attempts: int = 3) -> list[str]:
     """Reset if latched, home at the parked pose, enable, slider move to home; retried when a
     limit trips on the way (a long VM stall mid-move). The causes of those trips."""
-    from server.control.safety import SafetyState
+    from server.control.safety.supervisor import SafetyState
 
     causes: list[str] = []
     for _ in range(attempts):
@@ -239,8 +239,8 @@ def _loop_round(robot: Robot, seconds: float, order: tuple[str, str], quiet: _Ph
     """One control process: set up, then the quiet and busy phases for ``seconds`` each in
     ``order``; the phases' figures accumulate in ``quiet`` / ``busy``. Returns this process's
     memory figures [MB] and the steal time per phase [ms]."""
-    from server.control.client import LoopClient
-    from server.control.loop import LoopOptions
+    from server.control.link.client import LoopClient
+    from server.control.link.options import LoopOptions
 
     cpus = os.sched_getaffinity(0)
     client = LoopClient.start(LoopOptions(name=f"prs3_bench_{os.getpid()}_{k}", heartbeat_timeout=5.0), robot=robot)

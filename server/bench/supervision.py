@@ -13,11 +13,11 @@ from typing import Any
 import numpy as np
 
 from server.bench._stats import Stats, time_calls
-from server.control.commands import CommandChannel
-from server.control.limits import Limits
-from server.control.reference_guard import JogLimiter, pose_code_function
-from server.control.safety import SafetyState, Supervisor
-from server.control.shm import RECORD_DTYPE, SharedState
+from server.control.link.commands import CommandChannel
+from server.control.safety.limits import Limits
+from server.control.trajectories.jog import JogLimiter, pose_code_function
+from server.control.safety.supervisor import SafetyState, Supervisor
+from server.control.link.shm import RECORD_DTYPE, SharedState
 from server.io.hardware import HardwareInterface
 from server.model.params import RobotParams, load_params
 from server.model.robot import Robot
@@ -115,7 +115,8 @@ def _status_answer(p: RobotParams, n: int) -> Stats:
     summary, memory, numba counts) and its JSON, after 10 s of cycles on the virtual robot."""
     import json
 
-    from server.control.loop import ControlLoop, LoopOptions
+    from server.control.link.options import LoopOptions
+    from server.control.runtime.loop import ControlLoop
     from server.io.homing import parked_sliders
     from server.io.sim import SimHardware
 

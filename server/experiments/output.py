@@ -16,7 +16,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from server.control.runner import RunLog
+from server.control.runtime.runner import RunLog
 from server.experiments import plots
 from server.experiments.result import ExperimentResult
 

@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 
-from server.control.runner import RunLog  # noqa: E402
+from server.control.runtime.runner import RunLog  # noqa: E402
 
 __all__ = ["error_figure", "joint_figure", "sweep_figure", "task_space_figure"]
 

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from server.control.runner import RunLog
+from server.control.runtime.runner import RunLog
 from server.experiments.metrics import ErrorRow
 
 __all__ = ["ExperimentResult", "Row"]

@@ -9,7 +9,7 @@ import numpy as np
 
 from server.control.controller import Controller, JointReference
 from server.control.registry import create_controller
-from server.control.runner import RunLog, run_closed_loop
+from server.control.runtime.runner import RunLog, run_closed_loop
 from server.experiments.conditions import Setup
 from server.experiments.tuning import GainChoice, bandwidth, choose_gains
 

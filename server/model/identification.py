@@ -6,7 +6,7 @@ The procedure, the same on the virtual and on the real robot:
    the condition number of the stacked base regressor within the workspace and the slider
    speed limit (:mod:`server.model.excitation`).
 2. Run it in closed loop through the hardware interface and log what a real setup logs:
-   encoder counts and commanded volts (:func:`server.control.runner.run_closed_loop`).
+   encoder counts and commanded volts (:func:`server.control.runtime.runner.run_closed_loop`).
 3. Positions from the counts, forces from the volts through the drive model (DAC codes,
    amplifier clip, 2π/lead·K_t·K_amp); the same zero-phase low-pass on both, ṡ and s̈ by
    central differences; rows with a slider near rest are dropped (Coulomb friction's sign is
@@ -28,7 +28,7 @@ import numpy.typing as npt
 from scipy.ndimage import binary_dilation
 
 from server.control.registry import create_controller
-from server.control.runner import RunLog, run_closed_loop
+from server.control.runtime.runner import RunLog, run_closed_loop
 from server.control.trajectories import MultiSine, SineComponent, TaskTrajectory, plan
 from server.io.sim import SimHardware
 from server.model.drive import quantize_dac, volts_to_forces

@@ -5,7 +5,7 @@ the loop, because unpickling skips ``__init__``) and carries an ``id``. The fron
 them through a :class:`CommandChannel`; the loop drains the queue *between* cycles, never
 blocking, and answers every command with an :class:`Ack` or a :class:`Reject` saying why.
 
-The heartbeat has its own slot in shared memory (:meth:`server.control.shm.SharedState.beat`,
+The heartbeat has its own slot in shared memory (:meth:`server.control.link.shm.SharedState.beat`,
 no queue traffic at high rate); :class:`Heartbeat` is for front ends without it.
 """
 
@@ -251,7 +251,7 @@ class Heartbeat(Command):
 
 @dataclass(frozen=True, kw_only=True)
 class StatusQuery(Command):
-    """Ask for :meth:`~server.control.loop.ControlLoop.status`; the Ack's message holds it as JSON."""
+    """Ask for :meth:`~server.control.runtime.loop.ControlLoop.status`; the Ack's message holds it as JSON."""
 
     kind: ClassVar[str] = "status"
 

@@ -1,4 +1,4 @@
-"""Process-level real-time helpers (server.control.realtime), each in a child process of its own."""
+"""Process-level real-time helpers (server.control.runtime.realtime), each in a child process of its own."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import textwrap
 SCRIPT = textwrap.dedent("""
     import json
     import numpy as np
-    from server.control.realtime import release_code_pages, resident_memory
+    from server.control.runtime.realtime import release_code_pages, resident_memory
     from server.model import load_robot
 
     robot = load_robot()                      # numba loads its kernels: LLVM's code becomes resident

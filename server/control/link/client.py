@@ -32,14 +32,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from server.control import commands as C
-from server.control._link import CommandClient
-from server.control.loop import InjectFault, LoopOptions, StatusQuery
-from server.control.process import LoopProcess
-from server.control.recorder import Recorder, RunSummary
-from server.control.references import PlannedTrajectory, SliderGoal
-from server.control.safety import SafetyState
-from server.control.shm import DEFAULT_NAME, RingReader, SharedState
+from server.control.link import commands
+from server.control.link.channel import CommandClient
+from server.control.link.commands import InjectFault, StatusQuery
+from server.control.link.launcher import LoopProcess
+from server.control.link.options import LoopOptions
+from server.runs.recorder import Recorder, RunSummary
+from server.control.trajectories.sources import PlannedTrajectory, SliderGoal
+from server.control.safety.supervisor import SafetyState
+from server.control.link.shm import DEFAULT_NAME, RingReader, SharedState
 from server.control.trajectories import PointToPoint, plan
 from server.errors import SharedStateError, TrajectoryError
 from server.model.robot import Robot
@@ -49,7 +50,7 @@ __all__ = ["LoopClient"]
 _STATES = list(SafetyState)
 
 
-def _unchecked(cls: type[C.Command], **fields: Any) -> C.Command:
+def _unchecked(cls: type[commands.Command], **fields: Any) -> commands.Command:
     """A command built without its own validation, for the loop to judge (see set_gains)."""
     cmd = object.__new__(cls)
     for k, v in fields.items():
@@ -106,7 +107,7 @@ class LoopClient:
     @classmethod
     def start(cls, options: LoopOptions | None = None, *, robot: Robot | None = None,
               startup_timeout: float = 120.0, **client_options: Any) -> LoopClient:
-        """Start the loop process (:class:`~server.control.process.LoopProcess`) and attach to it.
+        """Start the loop process (:class:`~server.control.link.launcher.LoopProcess`) and attach to it.
 
         Raises:
             SharedStateError: the process exited, or did not get ready within ``startup_timeout`` [s].
@@ -175,7 +176,7 @@ class LoopClient:
             self._beating.set()
 
     # -- commands ------------------------------------------------------------------------------
-    def send(self, command: C.Command, timeout: float | None = None) -> C.Reply:
+    def send(self, command: commands.Command, timeout: float | None = None) -> commands.Reply:
         """Send a command and wait for its Ack or Reject (a Reject "timeout: ..." if none comes)."""
         if command.id < 0:
             command = _with_id(command, self.link.next_id())
@@ -184,28 +185,28 @@ class LoopClient:
         self._fence = self.state.written + 1
         return reply
 
-    def home(self, method: str = "known_pose", sliders: npt.ArrayLike | None = None) -> C.Reply:
+    def home(self, method: str = "known_pose", sliders: npt.ArrayLike | None = None) -> commands.Reply:
         """Home: at the operator-confirmed known pose (default: parked) or at the hard stops."""
         if method == "known_pose":
             s = None if sliders is None else tuple(float(v) for v in np.asarray(sliders).reshape(3))
-            return self.send(C.Home(method="known_pose", sliders=s, confirmed=True))
-        return self.send(C.Home(method="hard_stop"))
+            return self.send(commands.Home(method="known_pose", sliders=s, confirmed=True))
+        return self.send(commands.Home(method="hard_stop"))
 
-    def enable(self) -> C.Reply:
-        return self.send(C.Enable())
+    def enable(self) -> commands.Reply:
+        return self.send(commands.Enable())
 
-    def disable(self) -> C.Reply:
-        return self.send(C.Disable())
+    def disable(self) -> commands.Reply:
+        return self.send(commands.Disable())
 
-    def select_controller(self, name: str) -> C.Reply:
-        return self.send(C.SelectController(name=name))
+    def select_controller(self, name: str) -> commands.Reply:
+        return self.send(commands.SelectController(name=name))
 
-    def set_gains(self, gains: Mapping[str, Any]) -> C.Reply:
+    def set_gains(self, gains: Mapping[str, Any]) -> commands.Reply:
         """New gains; the loop judges them against the running law's bounds (InvalidGain message)."""
         items = tuple(sorted((k, v if isinstance(v, (tuple, list)) else (v, v, v)) for k, v in gains.items()))
-        return self.send(_unchecked(C.SetGains, gains=items, id=self.link.next_id()))
+        return self.send(_unchecked(commands.SetGains, gains=items, id=self.link.next_id()))
 
-    def run_trajectory(self, trajectory: Any, description: str = "") -> C.Reply:
+    def run_trajectory(self, trajectory: Any, description: str = "") -> commands.Reply:
         """Plan a task trajectory here (workspace and speed checks) and have the loop follow it.
 
         An unreachable or too fast trajectory is rejected with the :class:`TrajectoryError`
@@ -214,31 +215,31 @@ class LoopClient:
         try:
             joint = plan(self.robot, trajectory, period=self.period)
         except TrajectoryError as exc:
-            return C.Reject(-1, "trajectory", str(exc))
-        return self.send(C.RunTrajectory(trajectory=PlannedTrajectory(joint, description), description=description))
+            return commands.Reject(-1, "trajectory", str(exc))
+        return self.send(commands.RunTrajectory(trajectory=PlannedTrajectory(joint, description), description=description))
 
-    def move_sliders(self, goal: npt.ArrayLike, *, duration: float = 1.0, max_speed: float = 0.05) -> C.Reply:
+    def move_sliders(self, goal: npt.ArrayLike, *, duration: float = 1.0, max_speed: float = 0.05) -> commands.Reply:
         """Slider-space move to ``goal`` [m] (e.g. out of the parked pose to home)."""
         g = tuple(float(v) for v in np.asarray(goal).reshape(3))
-        return self.send(C.RunTrajectory(trajectory=SliderGoal(g, duration, max_speed), description="slider move"))
+        return self.send(commands.RunTrajectory(trajectory=SliderGoal(g, duration, max_speed), description="slider move"))
 
-    def jog(self, rates: npt.ArrayLike) -> C.Reply:
+    def jog(self, rates: npt.ArrayLike) -> commands.Reply:
         """Jog at (heave [m/s], roll [rad/s], pitch [rad/s]); repeat within the jog timeout to go on."""
-        return self.send(C.Jog(rates=tuple(float(v) for v in np.asarray(rates).reshape(3))))
+        return self.send(commands.Jog(rates=tuple(float(v) for v in np.asarray(rates).reshape(3))))
 
-    def stop_motion(self) -> C.Reply:
-        return self.send(C.Stop())
+    def stop_motion(self) -> commands.Reply:
+        return self.send(commands.Stop())
 
-    def park(self) -> C.Reply:
-        return self.send(C.Park())
+    def park(self) -> commands.Reply:
+        return self.send(commands.Park())
 
-    def estop(self, cause: str = "operator") -> C.Reply:
-        return self.send(C.EStop(cause=cause))
+    def estop(self, cause: str = "operator") -> commands.Reply:
+        return self.send(commands.EStop(cause=cause))
 
-    def reset(self) -> C.Reply:
-        return self.send(C.Reset())
+    def reset(self) -> commands.Reply:
+        return self.send(commands.Reset())
 
-    def inject_fault(self, fault: str, *, counts: int = 200_000, channel: int = 1) -> C.Reply:
+    def inject_fault(self, fault: str, *, counts: int = 200_000, channel: int = 1) -> commands.Reply:
         """Test hook (loop started with ``LoopOptions(test_hooks=True)``, else rejected): an
         encoder jump of ``counts`` on ``channel`` (``"encoder_jump"``), a card that stops
         answering (``"read"``, ``"write"``; sim backend), or neither (``"none"``)."""
@@ -260,7 +261,7 @@ class LoopClient:
         return self._period
 
     def snapshot(self) -> np.void:
-        """The latest cycle's record (consistent; see :mod:`server.control.shm`)."""
+        """The latest cycle's record (consistent; see :mod:`server.control.link.shm`)."""
         return self.state.snapshot()
 
     def safety_state(self) -> SafetyState:
@@ -316,7 +317,7 @@ class LoopClient:
             thread.join()
 
 
-def _with_id(command: C.Command, id: int) -> C.Command:
+def _with_id(command: commands.Command, id: int) -> commands.Command:
     new = object.__new__(type(command))
     for f in dataclasses.fields(command):
         object.__setattr__(new, f.name, getattr(command, f.name))

@@ -9,8 +9,8 @@ import uuid
 import numpy as np
 import pytest
 
-from server.control.recorder import Recorder, parts_dir, read_run
-from server.control.shm import RECORD_DTYPE, SharedState
+from server.runs.recorder import Recorder, parts_dir, read_run
+from server.control.link.shm import RECORD_DTYPE, SharedState
 from server.errors import RunFileError
 
 CTX = mp.get_context("spawn")

@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from server.control.controller import JointReference
-from server.control.reference_guard import JogLimiter
+from server.control.trajectories.jog import JogLimiter
 from server.control.trajectories import JointTrajectory
 from server.control.trajectories.profiles import PEAK_ACCELERATION, PEAK_VELOCITY
 from server.model.robot import Robot

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from server.control.commands import (COMMANDS, Ack, Command, CommandChannel, EStop, Heartbeat, Home, Jog, Park, Reject,
+from server.control.link.commands import (COMMANDS, Ack, Command, CommandChannel, EStop, Heartbeat, Home, Jog, Park, Reject,
                                      RunTrajectory, SelectController, SetGains, check)
 from server.errors import CommandError
 
@@ -37,7 +37,7 @@ def test_every_command_kind_is_registered_once():
             yield sub
             yield from concrete(sub)
 
-    classes = {c for c in concrete(Command) if c.__module__ == "server.control.commands"}
+    classes = {c for c in concrete(Command) if c.__module__ == "server.control.link.commands"}
     assert set(COMMANDS.values()) == classes and len(COMMANDS) == 14
     assert all(cls.kind == kind for kind, cls in COMMANDS.items())
 

@@ -89,7 +89,7 @@ def test_model_file_round_trip_and_refusals(result, tmp_path):
 def test_data_without_motion_are_refused():
     """A run that never moves cannot identify anything: a clear IllConditionedError, not numbers."""
     from server.control import JointReference, create_controller
-    from server.control.runner import run_closed_loop
+    from server.control.runtime.runner import run_closed_loop
     from server.io.sim import SimHardware
     from server.model.dynamics import base_parameters
 

@@ -8,7 +8,7 @@ and row groups of one open file would all be lost. :meth:`Recorder.close` merges
 into ``<run>.parquet`` and removes them; :func:`read_run` reads either (a run whose recorder
 died is read from its parts).
 
-Columns: each :data:`~server.control.shm.RECORD_DTYPE` field; 3-vectors as ``<field>_1..3``
+Columns: each :data:`~server.control.link.shm.RECORD_DTYPE` field; 3-vectors as ``<field>_1..3``
 (slider or axis 1, 2, 3), each with its unit in the field metadata. The schema metadata
 key ``prs3`` holds JSON: the run's metadata (robot file, model, controller, gains,
 trajectory, prs3 version, ...) and, in the merged file, a summary (samples, lost, gaps).
@@ -31,7 +31,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 import server
-from server.control.shm import FIELD_UNITS, RECORD_DTYPE, SharedState
+from server.control.link.shm import FIELD_UNITS, RECORD_DTYPE, SharedState
 from server.errors import RunFileError
 
 __all__ = ["Recorder", "Run", "RunSummary", "parts_dir", "read_run"]

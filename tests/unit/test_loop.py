@@ -1,4 +1,4 @@
-"""The control loop stepped in-process on a fake clock (server.control.loop, references)."""
+"""The control loop stepped in-process on a fake clock (server.control.runtime.loop, references)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 from server.control import commands as C
-from server.control.client import _unchecked
-from server.control.loop import ControlLoop, LoopOptions
-from server.control.references import SliderGoal, SliderMove
-from server.control.safety import SafetyState as S
-from server.control.shm import SharedState
+from server.control.link.client import _unchecked
+from server.control.link.options import LoopOptions
+from server.control.runtime.loop import ControlLoop
+from server.control.trajectories.sources import SliderGoal, SliderMove
+from server.control.safety.supervisor import SafetyState as S
+from server.control.link.shm import SharedState
 from server.control.trajectories import PointToPoint
 from server.io.hardware import Lifecycle
 from server.io.homing import parked_sliders
@@ -288,8 +289,8 @@ def test_commands_leave_no_reference_cycles_with_the_collector_off():
     import gc
     import pickle
 
-    from server.control.loop import StatusQuery
-    from server.control.references import PlannedTrajectory
+    from server.control.link.commands import StatusQuery
+    from server.control.trajectories.sources import PlannedTrajectory
     from server.control.trajectories import Sine, plan
 
     name = f"prs3_test_gc_{os.getpid()}"
@@ -346,7 +347,7 @@ def test_commands_leave_no_reference_cycles_with_the_collector_off():
 
 def test_fault_injection_is_refused_without_the_test_hook():
     """InjectFault is a test hook: a loop started without LoopOptions(test_hooks=True) rejects it."""
-    from server.control.loop import InjectFault
+    from server.control.link.commands import InjectFault
     from server.errors import CommandError
 
     loop = make_loop()
@@ -358,7 +359,7 @@ def test_fault_injection_is_refused_without_the_test_hook():
 
 def test_injected_encoder_jump_faults_in_the_same_period():
     """The hook's encoder jump acts like a glitched line: fault and 0 V the cycle that reads it; 'none' undoes it."""
-    from server.control.loop import InjectFault
+    from server.control.link.commands import InjectFault
 
     loop = ready_at_home(test_hooks=True)
     ok(loop.submit(InjectFault(fault="encoder_jump", counts=200_000, channel=2)))
@@ -375,7 +376,7 @@ def test_a_front_end_that_never_reads_its_answers_cannot_block_the_drain():
     import threading
     from multiprocessing.connection import Client
 
-    from server.control._link import CommandClient, CommandServer, socket_path
+    from server.control.link.channel import CommandClient, CommandServer, socket_path
 
     name = f"prs3_test_flood_{os.getpid()}"
     server = CommandServer(name)
@@ -423,7 +424,7 @@ def test_precheck_checks_every_sample_before_the_loop_sees_the_command():
     """The receiving thread's precheck checks all samples of a planned trajectory and refuses an
     unplanned one; the loop then checks only the start. A plan it did not check (a forged one) the
     loop still checks in full."""
-    from server.control.references import PlannedTrajectory
+    from server.control.trajectories.sources import PlannedTrajectory
 
     from server.control.trajectories import plan
 

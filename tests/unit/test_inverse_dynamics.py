@@ -8,7 +8,7 @@ import pytest
 from server.control import InverseDynamics, InverseDynamicsIntegral, InverseDynamicsTracking, JointReference
 from server.model import load_params
 from tests._plant import S0, FakeModel, simulate
-from tests.test_passivity import GOAL, REF, STATE, HandModel, _sine
+from tests.unit.test_passivity import GOAL, REF, STATE, HandModel, _sine
 
 PARAMS = load_params()
 GAINS = {"kp": [100.0, 200.0, 300.0], "kd": [10.0, 20.0, 30.0], "ki": [1000.0, 2000.0, 0.0]}

@@ -10,8 +10,14 @@ One named block holds:
 3. the full-rate **history ring** of ``capacity`` records and the count of records written;
    a :class:`RingReader` (the recorder) copies every record it has not seen, and counts as
    lost whatever the writer overwrote before it got there;
-4. a **heartbeat** slot the front end stamps with its monotonic clock (the loop parks the
-   platform when it grows old).
+4. a **heartbeat** slot the operator's front end stamps with its monotonic clock (the loop
+   parks the platform when it grows old);
+5. the **e-stop word**: any process that can attach may request an emergency stop by writing
+   a cause and bumping a counter (:meth:`SharedState.request_estop`); the loop compares the
+   counter at the start of every period (:meth:`SharedState.estop_requests`), so no command
+   queue delays an e-stop and no argument can refuse one;
+6. the loop's **liveness stamp**: the monotonic time [ns] of its latest publish, so a reader
+   tells a dead or frozen loop from a quiet one (:meth:`SharedState.loop_age`).
 
 The control process creates the block (:meth:`SharedState.create`) and writes one record a
 cycle (:meth:`SharedState.publish`, about 2 µs); any number of readers attach by name,
@@ -33,13 +39,14 @@ import numpy.typing as npt
 
 from server.errors import SharedStateError
 
-__all__ = ["DEFAULT_CAPACITY", "DEFAULT_NAME", "FIELD_UNITS", "HEARTBEAT_DTYPE", "LAYOUT_VERSION", "RECORD_DTYPE",
+__all__ = ["DEFAULT_CAPACITY", "DEFAULT_NAME", "ESTOP_CAUSE_BYTES", "ESTOP_DTYPE", "FIELD_UNITS", "HEARTBEAT_DTYPE",
+           "LAYOUT_VERSION", "RECORD_DTYPE",
            "RingReader", "SharedState", "layout_hash"]
 
 DEFAULT_NAME = "prs3_state"
 DEFAULT_CAPACITY = 1 << 15
 """History records kept: 32.8 s at 1 kHz (about 7 MB)."""
-LAYOUT_VERSION = 1
+LAYOUT_VERSION = 2
 
 _V3 = (3,)
 RECORD_DTYPE = np.dtype([
@@ -70,11 +77,14 @@ FIELD_UNITS: dict[str, str] = {
 """Unit of every record field (for run files and the console)."""
 
 HEARTBEAT_DTYPE = np.dtype([("t", "<f8"), ("count", "<u8"), ("pid", "<u8")])
+ESTOP_CAUSE_BYTES = 96
+"""Longest e-stop cause kept (UTF-8 bytes; a longer one is cut, never refused)."""
+ESTOP_DTYPE = np.dtype([("count", "<u8"), ("pid", "<u8"), ("t", "<f8"), ("cause", f"S{ESTOP_CAUSE_BYTES}")])
 
 _STRUCT_CODES = {"<u8": "Q", "<f8": "d", "<u4": "I", "<i2": "h", "<i1": "b", "|i1": "b", "<u1": "B", "|u1": "B"}
 _MAGIC = b"PRS3SHM\0"
 _HEADER = struct.Struct("<8sIIQQdQ")  # magic, version, record size, capacity, layout hash, created, pid
-_SEQ_AT, _SNAP_AT, _HB_AT, _WIDX_AT, _RING_AT = 64, 128, 384, 448, 512
+_SEQ_AT, _SNAP_AT, _HB_AT, _WIDX_AT, _STAMP_AT, _ESTOP_AT, _RING_AT = 64, 128, 384, 448, 456, 512, 640
 
 
 def _struct_format(dtype: np.dtype) -> str:
@@ -89,7 +99,8 @@ def _struct_format(dtype: np.dtype) -> str:
 
 def layout_hash() -> int:
     """Fingerprint of the record and heartbeat layouts (attach refuses another one)."""
-    text = repr(RECORD_DTYPE.descr) + repr(HEARTBEAT_DTYPE.descr) + repr((_SEQ_AT, _SNAP_AT, _HB_AT, _WIDX_AT, _RING_AT))
+    text = repr(RECORD_DTYPE.descr) + repr(HEARTBEAT_DTYPE.descr) + repr(ESTOP_DTYPE.descr) + repr(
+        (_SEQ_AT, _SNAP_AT, _HB_AT, _WIDX_AT, _STAMP_AT, _ESTOP_AT, _RING_AT))
     return zlib.crc32(text.encode())
 
 
@@ -143,6 +154,9 @@ class SharedState:
         # Word views for the writer's hot path (a memoryview item store is ~10x cheaper than numpy's).
         self._seq_word = buf[_SEQ_AT:_SEQ_AT + 8].cast("Q")
         self._widx_word = buf[_WIDX_AT:_WIDX_AT + 8].cast("Q")
+        self._stamp_word = buf[_STAMP_AT:_STAMP_AT + 8].cast("Q")
+        self._estop = np.ndarray((1,), ESTOP_DTYPE, buf, _ESTOP_AT)
+        self._estop_word = buf[_ESTOP_AT:_ESTOP_AT + 8].cast("Q")
 
     # -- lifetime ----------------------------------------------------------------------------
     @classmethod
@@ -211,9 +225,9 @@ class SharedState:
         """Detach (the owner also unlinks the block)."""
         if self._shm is None:
             return
-        self._seq = self._snap = self._hb = self._widx = self._ring = None  # type: ignore[assignment]
-        self._seq_word.release()
-        self._widx_word.release()
+        self._seq = self._snap = self._hb = self._widx = self._ring = self._estop = None  # type: ignore[assignment]
+        for word in (self._seq_word, self._widx_word, self._stamp_word, self._estop_word):
+            word.release()
         self._buf = None  # type: ignore[assignment]
         shm, self._shm = self._shm, None
         shm.close()
@@ -295,6 +309,7 @@ class SharedState:
         buf[_SNAP_AT:_SNAP_AT + self._size] = buf[at:at + self._size]
         seq[0] = s + 2  # even: snapshot consistent
         self._widx_word[0] = i + 1  # publish the ring record last
+        self._stamp_word[0] = time.monotonic_ns()
 
     # -- readers ----------------------------------------------------------------------------------
     def snapshot(self, *, timeout: float = 0.1) -> np.void:
@@ -334,6 +349,44 @@ class SharedState:
         if count == 0:
             return float("inf")
         return (time.monotonic() if now is None else now) - t
+
+    def loop_age(self, now_ns: int | None = None) -> float:
+        """Seconds since the loop last published (inf before its first publish).
+
+        A running loop publishes every period; an age of many periods means it is frozen or
+        dead, whatever its last snapshot says.
+        """
+        stamp = self._stamp_word[0]
+        if stamp == 0:
+            return float("inf")
+        return ((time.monotonic_ns() if now_ns is None else now_ns) - stamp) * 1e-9
+
+    # -- e-stop word (any process) ----------------------------------------------------------------
+    def request_estop(self, cause: object = "operator") -> int:
+        """Request an emergency stop; the loop latches it at the start of its next period.
+
+        Never refused: any ``cause`` is turned into text (``""`` or ``None`` become
+        ``"operator"``) and cut to :data:`ESTOP_CAUSE_BYTES` UTF-8 bytes. Returns the request
+        count after this one.
+        """
+        text = "operator" if cause is None or cause == "" else str(cause)
+        raw = text.encode("utf-8", "replace")[:ESTOP_CAUSE_BYTES]
+        slot = self._estop
+        slot["cause"][0] = raw
+        slot["pid"][0] = os.getpid()
+        slot["t"][0] = time.monotonic()
+        word = self._estop_word
+        count = word[0] + 1
+        word[0] = count  # last: the loop sees the cause written before the count moves
+        return count
+
+    def estop_requests(self) -> int:
+        """How many e-stops were requested through the word (the loop compares it every period)."""
+        return self._estop_word[0]
+
+    def estop_cause(self) -> str:
+        """The cause of the latest e-stop request ("" before the first)."""
+        return bytes(self._estop["cause"][0]).decode("utf-8", "replace")
 
     def reader(self, start: Literal["oldest", "latest"] = "latest") -> RingReader:
         """A :class:`RingReader` from the oldest record still held or from the next one written."""

@@ -1,6 +1,6 @@
 """The real-time control loop: one process that owns the hardware and keeps the robot safe.
 
-Every period T (absolute deadlines, :class:`~server.control.timing.PeriodicTimer`)::
+Every period T (absolute deadlines, :class:`~server.control.runtime.timing.PeriodicTimer`)::
 
     hw.read(t, dt)                      encoders -> sliders
     source.step(t, dt)                  reference (hold, jog, trajectory, park move)
@@ -16,8 +16,8 @@ no heartbeat arrives for ``heartbeat_timeout`` while the amplifiers are on, it p
 platform (a slow slider-space move to the parked pose, then amplifiers off).
 
 :meth:`ControlLoop.run_for` steps cycles on a fake clock (tests, deterministic);
-:meth:`ControlLoop.run` holds the wall-clock period; :mod:`server.control.process` runs it as a
-process of its own (:class:`~server.control.client.LoopClient` starts it).
+:meth:`ControlLoop.run` holds the wall-clock period; :mod:`server.control.runtime.process` runs it as a
+process of its own (:class:`~server.control.link.client.LoopClient` starts it).
 """
 
 from __future__ import annotations
@@ -32,26 +32,26 @@ from typing import Any
 
 import numpy as np
 
-from server.control import commands as C
-from server.control.commands import INJECTABLE_FAULTS, InjectFault, StatusQuery
+from server.control.link import commands
+from server.control.link.commands import INJECTABLE_FAULTS, InjectFault, StatusQuery
 from server.control.cycle import ControlCycle
-from server.control.limits import Limits
-from server.control.reference_guard import JogLimiter, pose_code_function
-from server.control.references import (HoldSource, JogSource, PlannedTrajectory, PlaybackSource, ReferenceSource,
+from server.control.safety.limits import Limits
+from server.control.trajectories.jog import JogLimiter, pose_code_function
+from server.control.trajectories.sources import (HoldSource, JogSource, PlannedTrajectory, PlaybackSource, ReferenceSource,
                                        SliderGoal, SliderMove)
 from server.control.registry import available_controllers, create_controller, normalize_name
-from server.control.realtime import numba_cache_counts, resident_memory
-from server.control.safety import OUTPUT_STATES, SafetyEvent, SafetyState, Supervisor
-from server.control.shm import SharedState
-from server.control.settings import LoopOptions
-from server.control.timing import STAGES, PeriodicTimer, TimingStats
+from server.control.runtime.realtime import numba_cache_counts, resident_memory
+from server.control.safety.supervisor import OUTPUT_STATES, SafetyEvent, SafetyState, Supervisor
+from server.control.link.shm import SharedState
+from server.control.link.options import LoopOptions
+from server.control.runtime.timing import STAGES, PeriodicTimer, TimingStats
 from server.control.trajectories import JointTrajectory, plan
 from server.errors import HardwareError, Prs3Error
 from server.io.hardware import HardwareInterface, Lifecycle, Status
 from server.io.homing import HardStopHoming, HomingStatus, home_at_known_pose, parked_sliders
 from server.model.robot import Robot
 
-__all__ = ["ControlLoop", "INJECTABLE_FAULTS", "InjectFault", "LoopOptions", "STAGES", "StatusQuery", "TimingStats"]
+__all__ = ["ControlLoop"]
 
 log = logging.getLogger("prs3.loop")
 S = SafetyState
@@ -65,7 +65,7 @@ class ControlLoop:
         hardware: an unconfigured or configured backend (configured by :meth:`start`).
         options: loop settings.
         shm: shared state to publish into (None: nothing published).
-        commands: a :class:`CommandChannel` or :class:`~server.control._link.CommandServer`
+        commands: a :class:`CommandChannel` or :class:`~server.control.link.channel.CommandServer`
             (None: only :meth:`handle` feeds commands).
         model: dynamic model of the laws (None: ``robot.dynamics``).
     """
@@ -240,7 +240,7 @@ class ControlLoop:
         c5 = clock()
         self._heartbeat_check(t)
         if self.commands is not None:
-            self.commands.drain(self.handle, **({"prevalidated": (C.SetGains,)}
+            self.commands.drain(self.handle, **({"prevalidated": (commands.SetGains,)}
                                                 if hasattr(self.commands, "path") else {}))
         c6 = clock()
         tm = self.timing
@@ -349,7 +349,7 @@ class ControlLoop:
         log.log(level, "safety %s: %s -> %s: %s", event.kind, event.source.value, event.target.value, event.message)
 
     # -- commands ------------------------------------------------------------------------------
-    def handle(self, command: C.Command) -> C.Reply | str | None:
+    def handle(self, command: commands.Command) -> commands.Reply | str | None:
         """Carry out one command between cycles: None/Ack (accepted) or the reason of a rejection."""
         self._last_beat_t = self.t  # any command is a sign of life
         method = getattr(self, f"_on_{command.kind}", None)
@@ -360,16 +360,16 @@ class ControlLoop:
         except Prs3Error as exc:
             return str(exc)
 
-    def submit(self, command: C.Command) -> C.Reply:
+    def submit(self, command: commands.Command) -> commands.Reply:
         """Handle ``command`` now and answer it like the queue would (in-process use, tests)."""
-        checked = command if isinstance(command, C.SetGains) else C.check(command)
-        if isinstance(checked, C.Reject):
+        checked = command if isinstance(command, commands.SetGains) else commands.check(command)
+        if isinstance(checked, commands.Reject):
             return checked
         answer = self.handle(checked)
         if answer is None:
-            return C.Ack(command.id, command.kind)
+            return commands.Ack(command.id, command.kind)
         if isinstance(answer, str):
-            return C.Reject(command.id, command.kind, answer)
+            return commands.Reject(command.id, command.kind, answer)
         return answer
 
     def _state_is(self, *states: SafetyState, action: str) -> str:
@@ -378,11 +378,11 @@ class ControlLoop:
             return ""
         return f"{action} needs state {' or '.join(s.value for s in states)}, state is {state.value}"
 
-    def _on_heartbeat(self, cmd: C.Heartbeat) -> None:
+    def _on_heartbeat(self, cmd: commands.Heartbeat) -> None:
         return None
 
-    def _on_status(self, cmd: StatusQuery) -> C.Ack:
-        return C.Ack(cmd.id, cmd.kind, json.dumps(self.status()))
+    def _on_status(self, cmd: StatusQuery) -> commands.Ack:
+        return commands.Ack(cmd.id, cmd.kind, json.dumps(self.status()))
 
     def status(self) -> dict[str, Any]:
         """State, cause, controller, gains, settings and the timing summary (JSON-able).
@@ -419,7 +419,7 @@ class ControlLoop:
         log.warning("test hook: fault %r injected", cmd.fault)
         return None
 
-    def _on_estop(self, cmd: C.EStop) -> None:
+    def _on_estop(self, cmd: commands.EStop) -> None:
         self.supervisor.estop(cmd.cause, f"e-stop by {cmd.cause}", t=self.t)
         self.hw.set_command(self._zeros)
         self._follow(self.t)  # amplifiers off now, not next cycle
@@ -428,7 +428,7 @@ class ControlLoop:
             self.homing = None
         return None
 
-    def _on_reset(self, cmd: C.Reset) -> str | None:
+    def _on_reset(self, cmd: commands.Reset) -> str | None:
         hw, sup = self.hw, self.supervisor
         if sup.state not in (S.FAULT, S.ESTOP):
             return f"reset only leaves fault or estop, state is {sup.state.value}"
@@ -445,7 +445,7 @@ class ControlLoop:
         decision = sup.reset(t=self.t)
         return None if decision else decision.reason
 
-    def _on_home(self, cmd: C.Home) -> str | None:
+    def _on_home(self, cmd: commands.Home) -> str | None:
         why = self._state_is(S.IDLE, action="homing")
         if why:
             return why
@@ -462,7 +462,7 @@ class ControlLoop:
         self._follow(self.t)
         return None
 
-    def _on_enable(self, cmd: C.Enable) -> str | None:
+    def _on_enable(self, cmd: commands.Enable) -> str | None:
         why = self._state_is(S.IDLE, action="enable")
         if why:
             return why
@@ -476,7 +476,7 @@ class ControlLoop:
         self._follow(self.t)
         return None
 
-    def _on_disable(self, cmd: C.Disable) -> str | None:
+    def _on_disable(self, cmd: commands.Disable) -> str | None:
         why = self._state_is(S.READY, action="disable")
         if why:
             return why
@@ -484,7 +484,7 @@ class ControlLoop:
         self._follow(self.t)
         return None if decision else decision.reason
 
-    def _on_stop(self, cmd: C.Stop) -> str | None:
+    def _on_stop(self, cmd: commands.Stop) -> str | None:
         why = self._state_is(S.RUNNING, action="stop")
         if why:
             return why
@@ -492,7 +492,7 @@ class ControlLoop:
         self.supervisor.request(S.READY, t=self.t, reason="stopped by the operator")
         return None
 
-    def _on_park(self, cmd: C.Park) -> str | None:
+    def _on_park(self, cmd: commands.Park) -> str | None:
         why = self._state_is(S.READY, S.RUNNING, action="park")
         return why or self._park(self.t, "park requested")
 
@@ -505,7 +505,7 @@ class ControlLoop:
         self.source = SliderMove(start, self.park_goal, t, max_speed=o.park_speed, max_accel=o.park_accel)
         return None
 
-    def _on_controller(self, cmd: C.SelectController) -> str | None:
+    def _on_controller(self, cmd: commands.SelectController) -> str | None:
         why = self._state_is(S.IDLE, S.READY, S.RUNNING, action="a controller switch")
         if why:
             return why
@@ -519,14 +519,14 @@ class ControlLoop:
         ref = self.source.step(self.t, 0.0) if not isinstance(self.source, PlaybackSource) else \
             self.source.trajectory.at(self.source._k)
         self.cycle.switch(new, ref, self.t)
-        return C.Ack(cmd.id, cmd.kind, f"switched to {new.title or new.name} bumplessly")
+        return commands.Ack(cmd.id, cmd.kind, f"switched to {new.title or new.name} bumplessly")
 
-    def _on_gains(self, cmd: C.SetGains) -> str | None:
+    def _on_gains(self, cmd: commands.SetGains) -> str | None:
         gains = dict(cmd.gains) if isinstance(cmd.gains, tuple) else cmd.gains
         self.cycle.controller.set_gains(gains)  # InvalidGain names gain, unit and bound
         return None
 
-    def _on_jog(self, cmd: C.Jog) -> str | None:
+    def _on_jog(self, cmd: commands.Jog) -> str | None:
         sup = self.supervisor
         if sup.state is S.RUNNING and isinstance(self.source, JogSource):
             self.source.request(cmd.rates, self.t)
@@ -560,19 +560,19 @@ class ControlLoop:
         :meth:`LoopClient.run_trajectory` plans on the front end. Other commands pass
         unchanged. Returns the command or a Reject.
         """
-        if not isinstance(item, C.RunTrajectory):
+        if not isinstance(item, commands.RunTrajectory):
             return item
-        checked = C.check(item)
-        if isinstance(checked, C.Reject) or isinstance(item.trajectory, SliderGoal):
+        checked = commands.check(item)
+        if isinstance(checked, commands.Reject) or isinstance(item.trajectory, SliderGoal):
             return checked
         if not isinstance(item.trajectory, (PlannedTrajectory, JointTrajectory)):
-            return C.Reject(item.id, item.kind, f"trajectory {type(item.trajectory).__name__} is not planned: the loop "
+            return commands.Reject(item.id, item.kind, f"trajectory {type(item.trajectory).__name__} is not planned: the loop "
                             "takes planned trajectories only (LoopClient.run_trajectory plans and checks one on the "
                             "front end, then sends it)")
         joint = self._joint_of(item.trajectory)
         why = self._check_plan(joint)
         if why:
-            return C.Reject(item.id, item.kind, why)
+            return commands.Reject(item.id, item.kind, why)
         self._checked[id(joint)] = joint
         return replace(item, trajectory=PlannedTrajectory(joint, item.description))
 
@@ -583,7 +583,7 @@ class ControlLoop:
             return traj
         return plan(self.robot, traj, period=self.period)  # TrajectoryError names time, pose and limit
 
-    def _on_trajectory(self, cmd: C.RunTrajectory) -> str | None:
+    def _on_trajectory(self, cmd: commands.RunTrajectory) -> str | None:
         why = self._state_is(S.READY, action="a trajectory")
         if why:
             return why

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from server.control.limits import LIMITS, LimitChecker, Limits
+from server.control.safety.limits import LIMITS, LimitChecker, Limits
 from server.model.params import load_params
 
 P = load_params()

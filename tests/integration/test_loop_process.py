@@ -13,10 +13,10 @@ import time
 import numpy as np
 import pytest
 
-from server.control.client import LoopClient
-from server.control.loop import LoopOptions
-from server.control.recorder import read_run
-from server.control.safety import SafetyState as S
+from server.control.link.client import LoopClient
+from server.control.link.options import LoopOptions
+from server.runs.recorder import read_run
+from server.control.safety.supervisor import SafetyState as S
 from server.control.trajectories import PointToPoint
 from server.model import load_robot
 from server.errors import SharedStateError
@@ -247,7 +247,7 @@ def test_front_end_killed_loop_parks_and_a_new_front_end_reattaches(client):
     to_ready_at_home(client)
     script = textwrap.dedent(f"""
         import time
-        from server.control.client import LoopClient
+        from server.control.link.client import LoopClient
         c = LoopClient.attach({client.name!r})
         print(c.safety_state().value, flush=True)
         time.sleep(60)

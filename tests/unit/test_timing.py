@@ -1,4 +1,4 @@
-"""Loop timing (server.control.timing): deadlines, re-sync after overruns, histograms."""
+"""Loop timing (server.control.runtime.timing): deadlines, re-sync after overruns, histograms."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from server.control.timing import Histogram, PeriodicTimer, percentile_of
+from server.control.runtime.timing import Histogram, PeriodicTimer, percentile_of
 
 
 class FakeClock:
@@ -24,7 +24,7 @@ class FakeClock:
 def test_timer_keeps_absolute_deadlines(monkeypatch):
     """Deadlines are t0 + k·T: wake-ups do not drift even when each cycle does work."""
     clock = FakeClock()
-    monkeypatch.setattr("server.control.timing.time.sleep", lambda s: setattr(clock, "t", clock.t + s))
+    monkeypatch.setattr("server.control.runtime.timing.time.sleep", lambda s: setattr(clock, "t", clock.t + s))
     timer = PeriodicTimer(1e-3, spin=2e-4, clock=clock)
     t0 = timer.start()
     for k in range(1, 101):
@@ -38,7 +38,7 @@ def test_timer_keeps_absolute_deadlines(monkeypatch):
 def test_overrun_resyncs_without_catch_up_burst(monkeypatch):
     """A 5 ms stall counts one overrun, re-syncs the deadline, and reports the true period."""
     clock = FakeClock()
-    monkeypatch.setattr("server.control.timing.time.sleep", lambda s: setattr(clock, "t", clock.t + s))
+    monkeypatch.setattr("server.control.runtime.timing.time.sleep", lambda s: setattr(clock, "t", clock.t + s))
     timer = PeriodicTimer(1e-3, clock=clock)
     timer.start()
     timer.wait()

@@ -34,7 +34,7 @@ from pathlib import Path
 from collections.abc import Callable
 from typing import Any
 
-from server.control.commands import Ack, Command, Handler, Reject, Reply, check
+from server.control.link.commands import Ack, Command, Handler, Reject, Reply, check
 from server.errors import CommandError, SharedStateError
 
 __all__ = ["CommandClient", "CommandServer", "socket_path"]

@@ -11,7 +11,7 @@ from multiprocessing import shared_memory
 import numpy as np
 import pytest
 
-from server.control.shm import FIELD_UNITS, RECORD_DTYPE, SharedState
+from server.control.link.shm import FIELD_UNITS, RECORD_DTYPE, SharedState
 from server.errors import SharedStateError
 
 CTX = mp.get_context("spawn")

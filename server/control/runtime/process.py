@@ -1,128 +1,37 @@
-"""The control loop as an OS process of its own: started clean, warmed, real-time, served.
+"""The control loop process: built, warmed, made real-time and served until SIGTERM.
 
-:class:`LoopProcess` starts ``python -m server.control.process`` (a fresh interpreter, not a
-fork or a multiprocessing child: it imports only what the loop needs, not the front end's
-web server, plotting or test modules) with the settings on its stdin and a pipe on which it
-says when it is ready. Its environment pins the numeric libraries to one thread each (a
-BLAS or OpenMP thread pool would spin on the loop's CPU and keep arenas of its own) and
-caps glibc's malloc arenas. :func:`main` then turns transparent huge pages off for the
-process before the big imports, and :func:`serve` builds the loop, primes numba's cache in
-a throw-away fork, applies the real-time settings and runs until SIGTERM/SIGINT.
+:func:`main` (``python -m server.control.runtime.process``, started by
+:class:`~server.control.link.launcher.LoopProcess`) turns transparent huge pages off for the
+process before the big imports; :func:`serve` builds the loop, primes numba's cache in a
+throw-away fork, applies the real-time settings and runs until SIGTERM/SIGINT.
 """
+
 
 from __future__ import annotations
 
 import logging
 import os
 import pickle
-import select
 import signal
-import subprocess
 import sys
 import time
 from typing import Any
 
 import numpy as np
 
-from server.control.loop import ControlLoop, LoopOptions, TimingStats
-from server.control.realtime import (disable_transparent_hugepages, numba_cache_counts, release_code_pages,
+from server.control.link.options import LoopOptions
+from server.control.runtime.loop import ControlLoop
+from server.control.runtime.timing import TimingStats
+from server.control.runtime.realtime import (disable_transparent_hugepages, numba_cache_counts, release_code_pages,
                                      resident_memory)
-from server.control.shm import SharedState
+from server.control.link.shm import SharedState
 from server.errors import Prs3Error, SharedStateError
 from server.io.hardware import HardwareInterface
 from server.model.robot import Robot
 
-__all__ = ["LoopProcess", "PROCESS_ENVIRONMENT", "main", "serve"]
+__all__ = ["main", "serve"]
 
 log = logging.getLogger("prs3.loop")
-
-PROCESS_ENVIRONMENT = {
-    "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1",
-    "MALLOC_ARENA_MAX": "2", "PYTHONUNBUFFERED": "1",
-}
-"""Set in the loop process's environment (on top of the caller's)."""
-
-
-class LoopProcess:
-    """A running loop process (what :meth:`LoopClient.start` holds).
-
-    Args:
-        options: the loop's settings (pickled to the process's stdin).
-        startup_timeout: how long to wait for it to say it is ready [s].
-
-    Raises:
-        SharedStateError: it exited, or did not get ready in time (it is killed then).
-    """
-
-    def __init__(self, options: LoopOptions, *, startup_timeout: float = 120.0) -> None:
-        self.options = options
-        read_fd, write_fd = os.pipe()
-        env = {**os.environ, **PROCESS_ENVIRONMENT}
-        try:
-            self._popen = subprocess.Popen(
-                [sys.executable, "-m", "server.control.process", "--ready-fd", str(write_fd)],
-                stdin=subprocess.PIPE, pass_fds=(write_fd,), env=env, close_fds=True)
-        finally:
-            os.close(write_fd)
-        try:
-            assert self._popen.stdin is not None
-            try:
-                self._popen.stdin.write(pickle.dumps(options))
-                self._popen.stdin.close()
-            except BrokenPipeError:  # it died at once: _wait_ready reports its exit code
-                pass
-            self._wait_ready(read_fd, startup_timeout)
-        finally:
-            os.close(read_fd)
-
-    def _wait_ready(self, fd: int, timeout: float) -> None:
-        deadline = time.monotonic() + timeout
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                self.kill()
-                raise SharedStateError(f"control loop {self.options.name!r} did not get ready within {timeout:g} s; "
-                                       "killed (see its log on stderr)")
-            ready, _, _ = select.select([fd], [], [], min(left, 0.5))
-            if ready:
-                if os.read(fd, 1):
-                    return
-                code = self._popen.wait(timeout=5.0)
-                raise SharedStateError(f"control loop {self.options.name!r} did not start (exit code {code}); "
-                                       "see its log on stderr")
-
-    @property
-    def pid(self) -> int:
-        """The process id."""
-        return self._popen.pid
-
-    @property
-    def exitcode(self) -> int | None:
-        """Its exit code once it has ended (negative: killed by that signal), else None."""
-        return self._popen.poll()
-
-    def is_alive(self) -> bool:
-        """True while the process runs."""
-        return self._popen.poll() is None
-
-    def join(self, timeout: float | None = None) -> int | None:
-        """Wait up to ``timeout`` [s] for it to end; its exit code, or None if it still runs."""
-        try:
-            return self._popen.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            return None
-
-    def terminate(self) -> None:
-        """SIGTERM: the loop writes 0 V, disables the amplifiers and removes its shared state."""
-        if self.is_alive():
-            self._popen.send_signal(signal.SIGTERM)
-
-    def kill(self) -> None:
-        """SIGKILL (a last resort: the shared block stays behind, for the next loop to replace)."""
-        if self.is_alive():
-            self._popen.kill()
-            self._popen.wait()
-
 
 class _ReadyPipe:
     """``set()`` writes one byte to the starter's pipe and closes it."""
@@ -219,8 +128,8 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
         options: the loop's settings.
         ready: an event set once the shared state and the command socket exist.
     """
-    from server.control._link import CommandServer
-    from server.control.realtime import configure_realtime
+    from server.control.link.channel import CommandServer
+    from server.control.runtime.realtime import configure_realtime
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     from server.model.params import load_params
@@ -273,11 +182,11 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m server.control.process --ready-fd N``: settings on stdin (pickled LoopOptions)."""
+    """``python -m server.control.runtime.process --ready-fd N``: settings on stdin (pickled LoopOptions)."""
     import argparse
 
     disable_transparent_hugepages()
-    parser = argparse.ArgumentParser(prog="python -m server.control.process")
+    parser = argparse.ArgumentParser(prog="python -m server.control.runtime.process")
     parser.add_argument("--ready-fd", type=int, default=-1, help="pipe to write one byte to once ready")
     args = parser.parse_args(argv)
     options = pickle.loads(sys.stdin.buffer.read())

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from server.control.limits import Limits
-from server.control.safety import OUTPUT_STATES, TRANSITIONS, SafetyState, Supervisor
+from server.control.safety.limits import Limits
+from server.control.safety.supervisor import OUTPUT_STATES, TRANSITIONS, SafetyState, Supervisor
 from server.errors import SafetyError
 from server.io import Lifecycle, Status
 from server.model.params import load_params

@@ -247,7 +247,7 @@ def test_switch_into_pid_puts_the_gravity_load_into_the_integrator():
 def test_closed_loop_switch_during_tracking_has_no_force_spike():
     """Switching PD+G → Paden–Panja mid-trajectory: the force step at the switch is no larger
     than the largest per-period step the loop makes anyway."""
-    from tests.test_passivity import _sine
+    from tests.unit.test_passivity import _sine
 
     paden = _make(PadenPanja)
 

@@ -1,4 +1,4 @@
-"""The shared control path (server.control.cycle, server.control.runner) on the simulated backend."""
+"""The shared control path (server.control.cycle, server.control.runtime.runner) on the simulated backend."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 
 from server.control import JointReference, create_controller
 from server.control.cycle import ControlCycle
-from server.control.runner import run_closed_loop
+from server.control.runtime.runner import run_closed_loop
 from server.io.sim import SimHardware
 from server.model import load_robot
 from server.model.dynamics import DynamicModel

@@ -16,7 +16,7 @@ from server.errors import ControllerError, InvalidGain
 from server.model import load_params
 from tests._plant import S0, FakeModel, simulate
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "my_controller.py"
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "my_controller.py"
 PARAMS = load_params()
 
 

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from server.control.reference_guard import JogLimiter, ReferenceGuard, pose_code_function
+from server.control.safety.plan_check import ReferenceGuard
+from server.control.trajectories.jog import JogLimiter, pose_code_function
 from server.model.params import load_params
 from server.model.workspace import check_pose
 

@@ -50,7 +50,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from server.control.limits import LimitChecker, Limits, Violation
+from server.control.safety.limits import LimitChecker, Limits, Violation
 from server.errors import SafetyError
 
 __all__ = [
