@@ -16,13 +16,15 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from server.errors import CommandError
 from server.io.hardware import HardwareInterface, Lifecycle, Status
 from server.model.params import RobotParams
 from server.model.simulator import VirtualRobot
 
-__all__ = ["SimHardware"]
+__all__ = ["FAULTS", "SimHardware"]
 
-Fault = Literal["read", "write", "none"]
+Fault = Literal["encoder_jump", "read", "write", "none"]
+FAULTS: tuple[str, ...] = ("encoder_jump", "read", "write", "none")
 
 
 class SimHardware(HardwareInterface):
@@ -44,11 +46,30 @@ class SimHardware(HardwareInterface):
             self.plant.reset(start)
         self._applied = np.zeros(3)
         self._fault: Fault = "none"
+        self._count_offset = [0, 0, 0]
 
-    def inject_fault(self, kind: Fault) -> None:
-        """Make every later ``read`` or ``write`` call fail like a card that stopped answering."""
-        if kind not in ("read", "write", "none"):
-            raise ValueError(f"fault must be 'read', 'write' or 'none', got {kind!r}")
+    def inject_fault(self, kind: Fault, *, channel: int = 1, counts: int = 200_000) -> None:
+        """Make the simulated cards misbehave from the next call on (tests of the loop's reaction).
+
+        Args:
+            kind: ``"encoder_jump"``: encoder ``channel`` reads ``counts`` off from the next read
+                on (a noisy line, lost counts); ``"read"`` / ``"write"``: every later read / write
+                fails like a card that stopped answering; ``"none"``: undo every fault.
+            channel: encoder 0, 1 or 2 (``encoder_jump`` only).
+            counts: size of the jump [count] (``encoder_jump`` only).
+
+        Raises:
+            CommandError: an unknown fault kind or channel.
+        """
+        if kind not in FAULTS:
+            raise CommandError(f"fault must be one of {', '.join(FAULTS)}, got {kind!r}")
+        if kind == "encoder_jump":
+            if channel not in (0, 1, 2):
+                raise CommandError(f"encoder_jump channel must be 0, 1 or 2, got {channel!r}")
+            self._count_offset[channel] += int(counts)
+            return
+        if kind == "none":
+            self._count_offset = [0, 0, 0]
         self._fault = kind
 
     # -- primitives ----------------------------------------------------------------------
@@ -61,8 +82,8 @@ class SimHardware(HardwareInterface):
     def _read_counts(self, raw: list[int]) -> None:
         if self._fault == "read":
             raise OSError("simulated counter card does not answer")
-        c = self.plant.read_encoders()
-        raw[0], raw[1], raw[2] = int(c[0]), int(c[1]), int(c[2])
+        c, o = self.plant.read_encoders(), self._count_offset
+        raw[0], raw[1], raw[2] = int(c[0]) + o[0], int(c[1]) + o[1], int(c[2]) + o[2]
 
     def _write_volts(self, volts: npt.NDArray[np.float64]) -> None:
         if self._fault == "write":

@@ -25,30 +25,30 @@ from __future__ import annotations
 import logging
 import math
 import time
-import json
 import weakref
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
+from server.control.controller import JointReference
 from server.control.link import commands
-from server.control.link.commands import INJECTABLE_FAULTS, InjectFault, StatusQuery
+from server.control.runtime import handlers
 from server.control.cycle import ControlCycle
 from server.control.safety.limits import Limits
 from server.control.trajectories.jog import JogLimiter, pose_code_function
 from server.control.trajectories.sources import (HoldSource, JogSource, PlannedTrajectory, PlaybackSource, ReferenceSource,
                                        SliderGoal, SliderMove)
-from server.control.registry import available_controllers, create_controller, normalize_name
+from server.control.registry import available_controllers, create_controller
 from server.control.runtime.realtime import numba_cache_counts, resident_memory
 from server.control.safety.supervisor import OUTPUT_STATES, SafetyEvent, SafetyState, Supervisor
 from server.control.link.shm import SharedState
 from server.control.link.options import LoopOptions
-from server.control.runtime.timing import STAGES, PeriodicTimer, TimingStats
+from server.control.runtime.timing import PeriodicTimer, TimingStats
 from server.control.trajectories import JointTrajectory, plan
 from server.errors import HardwareError, Prs3Error
 from server.io.hardware import HardwareInterface, Lifecycle, Status
-from server.io.homing import HardStopHoming, HomingStatus, home_at_known_pose, parked_sliders
+from server.io.homing import HardStopHoming, HomingStatus, parked_sliders
 from server.model.robot import Robot
 
 __all__ = ["ControlLoop"]
@@ -103,6 +103,7 @@ class ControlLoop:
         self._speeds = np.zeros(3)
         self._pose: tuple[float, float, float] = self._nan3
         self._ref = self._nan3
+        self._last_reference: JointReference | None = None
         self._stop = False
         self._last_overrun_log = -math.inf
         self._overruns_unlogged = 0
@@ -122,7 +123,6 @@ class ControlLoop:
         """Run every registered law, the workspace check and the jog path once at the home pose,
         so that no compilation or cache load (numba) or first-call cost lands inside a
         real-time period later (the process test checks that none happens in a session)."""
-        from server.control.controller import JointReference
 
         home = np.asarray(self.robot.home.sliders)
         cycle = ControlCycle(self.robot, self.cycle.controller)
@@ -202,6 +202,7 @@ class ControlLoop:
                     self._forces = res.output.forces
                     reference = ref.position
                     self._ref = ref.position
+                    self._last_reference = ref
                 else:
                     t_e = clock()
                     js, _ = self.cycle.estimate(dt, sliders.copy())
@@ -348,17 +349,11 @@ class ControlLoop:
         level = logging.WARNING if event.kind in ("violation",) or event.target in (S.FAULT, S.ESTOP) else logging.INFO
         log.log(level, "safety %s: %s -> %s: %s", event.kind, event.source.value, event.target.value, event.message)
 
-    # -- commands ------------------------------------------------------------------------------
+    # -- commands (carried out by server.control.runtime.handlers, dispatched on type) ---------------
     def handle(self, command: commands.Command) -> commands.Reply | str | None:
         """Carry out one command between cycles: None/Ack (accepted) or the reason of a rejection."""
-        self._last_beat_t = self.t  # any command is a sign of life
-        method = getattr(self, f"_on_{command.kind}", None)
-        if method is None:
-            return f"unknown command kind {command.kind!r}"
-        try:
-            return method(command)
-        except Prs3Error as exc:
-            return str(exc)
+        self.beat()  # any command is a sign of life
+        return handlers.dispatch(self, command)
 
     def submit(self, command: commands.Command) -> commands.Reply:
         """Handle ``command`` now and answer it like the queue would (in-process use, tests)."""
@@ -371,18 +366,6 @@ class ControlLoop:
         if isinstance(answer, str):
             return commands.Reject(command.id, command.kind, answer)
         return answer
-
-    def _state_is(self, *states: SafetyState, action: str) -> str:
-        state = self.supervisor.state
-        if state in states:
-            return ""
-        return f"{action} needs state {' or '.join(s.value for s in states)}, state is {state.value}"
-
-    def _on_heartbeat(self, cmd: commands.Heartbeat) -> None:
-        return None
-
-    def _on_status(self, cmd: StatusQuery) -> commands.Ack:
-        return commands.Ack(cmd.id, cmd.kind, json.dumps(self.status()))
 
     def status(self) -> dict[str, Any]:
         """State, cause, controller, gains, settings and the timing summary (JSON-able).
@@ -403,98 +386,45 @@ class ControlLoop:
                 "timing": {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                            for k, v in self.timing.summary().items()}}
 
-    def _on_inject(self, cmd: InjectFault) -> str | None:
-        if not self.options.test_hooks:
-            return "fault injection is a test hook: start the loop with LoopOptions(test_hooks=True)"
-        hw = self.hw
-        if cmd.fault in ("encoder_jump", "none"):
-            hw.__dict__.pop("_read_counts", None)
-            if cmd.fault == "encoder_jump":
-                hw._read_counts = _CountJump(hw, cmd.channel, cmd.counts)  # type: ignore[method-assign]
-        if cmd.fault != "encoder_jump":
-            inject = getattr(hw, "inject_fault", None)
-            if inject is None:
-                return f"a dead card can only be simulated by the sim backend, not {type(hw).__name__}"
-            inject(cmd.fault)
-        log.warning("test hook: fault %r injected", cmd.fault)
-        return None
+    # -- what the command handlers use -------------------------------------------------------------
+    @property
+    def reference(self) -> tuple[float, float, float]:
+        """The slider reference the law last followed [m] (NaN before the first)."""
+        return self._ref
 
-    def _on_estop(self, cmd: commands.EStop) -> None:
-        self.supervisor.estop(cmd.cause, f"e-stop by {cmd.cause}", t=self.t)
-        self.hw.set_command(self._zeros)
-        self._follow(self.t)  # amplifiers off now, not next cycle
-        if self.homing is not None:
-            self.homing.abort("e-stop")
-            self.homing = None
-        return None
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        """The measured pose of the last cycle (heave [m], roll, pitch [rad]; NaN if unknown)."""
+        return self._pose
 
-    def _on_reset(self, cmd: commands.Reset) -> str | None:
-        hw, sup = self.hw, self.supervisor
-        if sup.state not in (S.FAULT, S.ESTOP):
-            return f"reset only leaves fault or estop, state is {sup.state.value}"
-        if hw.state is Lifecycle.FINALIZED:
-            return "the hardware could not be made safe after its failure and is finalized: restart the loop"
-        if hw.state is Lifecycle.UNCONFIGURED:
-            try:
-                hw.configure()
-            except HardwareError as exc:
-                return f"hardware still failing: {exc}"
-            sup.release("hardware")
-        if hw.read(self.t, self.period) is Status.OK:
-            sup.release("hardware")
-        decision = sup.reset(t=self.t)
-        return None if decision else decision.reason
+    @property
+    def last_reference(self) -> JointReference:
+        """The joint reference of the last cycle's law (a hold at the measured sliders before one)."""
+        if self._last_reference is None:
+            return JointReference.hold(self.hw.positions.copy())
+        return self._last_reference
 
-    def _on_home(self, cmd: commands.Home) -> str | None:
-        why = self._state_is(S.IDLE, action="homing")
-        if why:
-            return why
-        if cmd.method == "known_pose":
-            sliders = cmd.sliders if cmd.sliders is not None else parked_sliders(self.robot.params)
-            home_at_known_pose(self.hw, sliders)
-            self.supervisor.set_homed(True)
-            self.cycle.reset(self.hw.positions.copy())
-            return None
-        decision = self.supervisor.request(S.HOMING, t=self.t, reason="hard-stop homing")
-        if not decision:
-            return decision.reason
-        self.homing = HardStopHoming(self.hw, self.robot.params)
+    def pose_code(self, heave: float, roll: float, pitch: float) -> int:
+        """Workspace reason code of a pose (0: inside; see server.model.workspace.REASONS)."""
+        return self._code(heave, roll, pitch)
+
+    def follow_supervisor(self) -> None:
+        """Make the amplifiers follow the supervisor now (on at once, or off at once)."""
         self._follow(self.t)
-        return None
 
-    def _on_enable(self, cmd: commands.Enable) -> str | None:
-        why = self._state_is(S.IDLE, action="enable")
-        if why:
-            return why
-        decision = self.supervisor.request(S.READY, t=self.t, reason="enabled")
-        if not decision:
-            return decision.reason
-        here = self.hw.positions.copy()
-        self.cycle.reset(here)
-        self._ref = tuple(here)
+    def hold(self, sliders: Any) -> None:
+        """Hold ``sliders`` [m] from now on (the reference becomes that set point)."""
+        here = tuple(float(v) for v in sliders)
+        self._ref = here  # type: ignore[assignment]
         self.source = HoldSource(here, self._pose)
-        self._follow(self.t)
-        return None
 
-    def _on_disable(self, cmd: commands.Disable) -> str | None:
-        why = self._state_is(S.READY, action="disable")
-        if why:
-            return why
-        decision = self.supervisor.request(S.IDLE, t=self.t, reason="disabled")
-        self._follow(self.t)
-        return None if decision else decision.reason
+    def hold_here(self, why: str) -> None:
+        """Hold the current reference (or the measured sliders if there is none)."""
+        self._hold_here(self.t, why)
 
-    def _on_stop(self, cmd: commands.Stop) -> str | None:
-        why = self._state_is(S.RUNNING, action="stop")
-        if why:
-            return why
-        self._hold_here(self.t, "stopped")
-        self.supervisor.request(S.READY, t=self.t, reason="stopped by the operator")
-        return None
-
-    def _on_park(self, cmd: commands.Park) -> str | None:
-        why = self._state_is(S.READY, S.RUNNING, action="park")
-        return why or self._park(self.t, "park requested")
+    def park(self, why: str) -> str | None:
+        """Start the park move (None) or say why it cannot start."""
+        return self._park(self.t, why)
 
     def _park(self, t: float, why: str) -> str | None:
         start = self._ref if math.isfinite(self._ref[0]) else tuple(self.hw.positions)
@@ -505,45 +435,26 @@ class ControlLoop:
         self.source = SliderMove(start, self.park_goal, t, max_speed=o.park_speed, max_accel=o.park_accel)
         return None
 
-    def _on_controller(self, cmd: commands.SelectController) -> str | None:
-        why = self._state_is(S.IDLE, S.READY, S.RUNNING, action="a controller switch")
+    def estop(self, cause: str, message: str = "") -> None:
+        """Latch the e-stop now: 0 V and amplifiers off at once, homing aborted."""
+        self.supervisor.estop(cause, message or f"e-stop by {cause}", t=self.t)
+        self.hw.set_command(self._zeros)
+        self._follow(self.t)  # amplifiers off now, not next cycle
+        if self.homing is not None:
+            self.homing.abort("e-stop")
+            self.homing = None
+
+    def start_playback(self, trajectory: Any, description: str = "") -> str | None:
+        """Play a planned trajectory from now (None), or say why not (plan, start gap, state)."""
+        joint = self._joint_of(trajectory)
+        prechecked = self._checked.get(id(joint)) is joint
+        why = ("" if prechecked else self.check_plan(joint)) or self.check_start(joint)
         if why:
             return why
-        key = normalize_name(cmd.name)
-        if key not in self.registry:
-            return f"unknown controller {cmd.name!r} (valid: {', '.join(self.controller_names)})"
-        new = create_controller(self.registry[key], self.model, self.robot.params)
-        if self.supervisor.state is S.IDLE:
-            self.cycle.controller = new
-            return None
-        ref = self.source.step(self.t, 0.0) if not isinstance(self.source, PlaybackSource) else \
-            self.source.trajectory.at(self.source._k)
-        self.cycle.switch(new, ref, self.t)
-        return commands.Ack(cmd.id, cmd.kind, f"switched to {new.title or new.name} bumplessly")
-
-    def _on_gains(self, cmd: commands.SetGains) -> str | None:
-        gains = dict(cmd.gains) if isinstance(cmd.gains, tuple) else cmd.gains
-        self.cycle.controller.set_gains(gains)  # InvalidGain names gain, unit and bound
-        return None
-
-    def _on_jog(self, cmd: commands.Jog) -> str | None:
-        sup = self.supervisor
-        if sup.state is S.RUNNING and isinstance(self.source, JogSource):
-            self.source.request(cmd.rates, self.t)
-            return None
-        why = self._state_is(S.READY, action="jog")
-        if why:
-            return why
-        if not math.isfinite(self._pose[0]) or self._code(*self._pose) != 0:
-            return f"jog needs the platform inside the workspace; pose is {self._pose} (heave m, roll, pitch rad)"
-        ref = np.asarray(self._ref)
-        fk = self.robot.forward_kinematics(ref)
-        source = JogSource(self.robot, JogLimiter(self.robot.params), (fk.heave, fk.roll, fk.pitch))
-        source.request(cmd.rates, self.t)
-        decision = sup.request(S.RUNNING, t=self.t, reason="jog")
+        decision = self.supervisor.request(S.RUNNING, t=self.t, reason=f"trajectory {description}".strip())
         if not decision:
             return decision.reason
-        self.source = source
+        self.source = PlaybackSource(joint, self.t)
         return None
 
     def precheck(self, item: Any) -> Any:
@@ -570,7 +481,7 @@ class ControlLoop:
                             "takes planned trajectories only (LoopClient.run_trajectory plans and checks one on the "
                             "front end, then sends it)")
         joint = self._joint_of(item.trajectory)
-        why = self._check_plan(joint)
+        why = self.check_plan(joint)
         if why:
             return commands.Reject(item.id, item.kind, why)
         self._checked[id(joint)] = joint
@@ -583,25 +494,7 @@ class ControlLoop:
             return traj
         return plan(self.robot, traj, period=self.period)  # TrajectoryError names time, pose and limit
 
-    def _on_trajectory(self, cmd: commands.RunTrajectory) -> str | None:
-        why = self._state_is(S.READY, action="a trajectory")
-        if why:
-            return why
-        traj = cmd.trajectory
-        if isinstance(traj, SliderGoal):
-            return self._slider_goal(traj, cmd.description)
-        joint = self._joint_of(traj)
-        prechecked = self._checked.get(id(joint)) is joint
-        why = ("" if prechecked else self._check_plan(joint)) or self._check_start(joint)
-        if why:
-            return why
-        decision = self.supervisor.request(S.RUNNING, t=self.t, reason=f"trajectory {cmd.description}".strip())
-        if not decision:
-            return decision.reason
-        self.source = PlaybackSource(joint, self.t)
-        return None
-
-    def _slider_goal(self, goal: SliderGoal, description: str) -> str | None:
+    def start_slider_move(self, goal: SliderGoal, description: str) -> str | None:
         lo, hi = self.limits.soft_stroke
         g = np.asarray(goal.goal, dtype=np.float64)
         if g.shape != (3,) or not np.all((g >= lo) & (g <= hi)):
@@ -616,7 +509,7 @@ class ControlLoop:
                                  min_duration=goal.duration)
         return None
 
-    def _check_plan(self, joint: JointTrajectory) -> str:
+    def check_plan(self, joint: JointTrajectory) -> str:
         """A planned trajectory the loop may play: its grid, its numbers, stroke and speed."""
         if abs(joint.period - self.period) > 1e-12:
             return f"trajectory planned at period {joint.period:g} s; the loop runs at {self.period:g} s"
@@ -631,7 +524,7 @@ class ControlLoop:
             return f"trajectory slider speed {vmax:.4g} m/s exceeds {self.limits.max_slider_speed:.4g} m/s"
         return ""
 
-    def _check_start(self, joint: JointTrajectory) -> str:
+    def check_start(self, joint: JointTrajectory) -> str:
         """The trajectory starts at the current reference (within the tolerance)."""
         q = joint.position
         gap = float(np.abs(q[0] - np.asarray(self._ref)).max())
@@ -642,15 +535,3 @@ class ControlLoop:
         return ""
 
 
-class _CountJump:
-    """``hw._read_counts`` replacement adding a fixed jump to one channel (no reference cycle:
-    the hardware holds this object, this object holds the class's function, not the hardware)."""
-
-    def __init__(self, hw: HardwareInterface, channel: int, counts: int) -> None:
-        self._read = type(hw)._read_counts
-        self._hw = weakref.ref(hw)
-        self.channel, self.counts = channel, counts
-
-    def __call__(self, raw: list[int]) -> None:
-        self._read(self._hw(), raw)
-        raw[self.channel] += self.counts
