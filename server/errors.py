@@ -8,16 +8,26 @@ name the field, its unit and the bound that was broken.
 from __future__ import annotations
 
 __all__ = [
+    "CommandError",
     "ConfigError",
     "ControllerError",
     "ConvergenceError",
     "DynamicsError",
+    "HardwareError",
+    "InputTypeError",
     "InvalidGain",
     "KinematicsError",
+    "LoopDeadError",
+    "NotFoundError",
     "Prs3Error",
+    "RoleError",
+    "RunFileError",
+    "SafetyError",
+    "SharedStateError",
     "SingularityError",
     "TrajectoryError",
     "UnreachableError",
+    "WireError",
 ]
 
 
@@ -26,7 +36,7 @@ class Prs3Error(Exception):
 
 
 class ConfigError(Prs3Error, ValueError):
-    """A robot or model file is missing a key, has a wrong type or a value out of bounds."""
+    """A robot or model file, or an option, is missing a key, has a wrong type or a value out of bounds."""
 
 
 class KinematicsError(Prs3Error, ValueError):
@@ -94,8 +104,35 @@ class CommandError(Prs3Error, ValueError):
     """A command to the control loop is malformed (field, unit and bound named)."""
 
 
+class WireError(CommandError):
+    """A frame of the command socket cannot be encoded or decoded (field and bound named).
+
+    ``id`` and ``kind`` are those of the command the frame carried when they could be read
+    (-1 and ``"unknown"`` otherwise), so the rejection can be matched by the sender.
+    """
+
+    def __init__(self, message: str, *, id: int = -1, kind: str = "unknown") -> None:
+        super().__init__(message)
+        self.id = id
+        self.kind = kind
+
+
 class SharedStateError(Prs3Error, RuntimeError):
     """A shared-memory state block is missing, foreign or of another layout version."""
+
+
+class LoopDeadError(SharedStateError):
+    """The control loop is dead or frozen: its process is gone, or it has not published for
+    longer than the client's limit (``age`` [s] since its last publish; ``pid`` its process)."""
+
+    def __init__(self, message: str, *, age: float = float("inf"), pid: int = -1) -> None:
+        super().__init__(message)
+        self.age = age
+        self.pid = pid
+
+
+class RoleError(Prs3Error, PermissionError):
+    """A viewer's client was asked for what only the operator's client may do (command motion, beat)."""
 
 
 class RunFileError(Prs3Error, ValueError):
@@ -104,3 +141,15 @@ class RunFileError(Prs3Error, ValueError):
 
 class DynamicsError(Prs3Error, ValueError):
     """A dynamics or simulator input is malformed or out of bounds (field, unit, bound named)."""
+
+
+class InputTypeError(Prs3Error, TypeError):
+    """A value given at an API edge has the wrong type, or a class is declared with one
+    (a wire record, a run's metadata); the message names the field and the type expected."""
+
+
+class NotFoundError(Prs3Error, KeyError):
+    """A name (a run's field, a result's row) is not there; the message lists the valid ones."""
+
+    def __str__(self) -> str:  # KeyError's own str() quotes its message
+        return str(self.args[0]) if self.args else ""

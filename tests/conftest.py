@@ -10,7 +10,7 @@ from server.model import Robot, load_robot
 
 @pytest.fixture(scope="session")
 def robot() -> Robot:
-    """The default robot (DESIGN.md "Default robot")."""
+    """The default robot (the README, "The robot file")."""
     return load_robot()
 
 

@@ -42,7 +42,9 @@ from typing import Any
 import numpy as np
 
 from server.control.runtime.realtime import resident_memory
+from server.errors import ConfigError, SafetyError
 from server.model import Robot
+from server.runs import record
 
 __all__ = ["report", "run"]
 
@@ -148,7 +150,7 @@ class _Phase:
         if state is SafetyState.READY:
             c.run_trajectory(self.trajectory, "bench sine")
         elif state in (SafetyState.FAULT, SafetyState.ESTOP):
-            self.faults.append(str(c.status()["cause"]))
+            self.faults.append(c.status().cause)
             self.faults.extend(_to_ready(c))
 
     def figures(self, prefix: str) -> dict[str, float]:
@@ -181,8 +183,8 @@ def _to_ready(client: Any, attempts: int = 3) -> list[str]:
             client.wait_state("ready", 20)
             return causes
         except TimeoutError:
-            causes.append(str(client.status()["cause"]))
-    raise RuntimeError(f"the loop did not reach ready at home: {', '.join(causes)}")
+            causes.append(client.status().cause)
+    raise SafetyError(f"the loop did not reach ready at home: {', '.join(causes)}")
 
 
 def _watch(phase: _Phase, seconds: float) -> None:
@@ -207,11 +209,12 @@ def _busy(phase: _Phase, seconds: float, path: Path) -> dict[str, int]:
 
     def hammer() -> None:
         while not stop.is_set():
-            client.snapshot()
+            client.snapshot_record()
             reads[0] += 1
 
     thread = threading.Thread(target=hammer, daemon=True)
-    with client.record(path, {"benchmark": "loop"}, poll_interval=0.001) as rec:
+    # no status polling: the busy phase's load stays what it was (gains do not change here)
+    with record(client, path, {"benchmark": "loop"}, poll_interval=0.001, status_interval=None) as rec:
         thread.start()
         _watch(phase, seconds)
         stop.set()
@@ -265,10 +268,10 @@ def _loop_round(robot: Robot, seconds: float, order: tuple[str, str], quiet: _Ph
         mem["rss_end_mb"] = resident_memory(pid)["rss"]
         mem["rss_max_mb"] = max(rss + [mem["rss_end_mb"]])
         status = client.status()
-        out["numba_compiled_in_loop"] = out.get("numba_compiled_in_loop", 0) + int(status["numba"]["compiled"])
-        out["stages_us"] = {key: v for key, v in status["timing"].items() if key.split("_")[0] not in
+        out["numba_compiled_in_loop"] = out.get("numba_compiled_in_loop", 0) + status.numba.compiled
+        out["stages_us"] = {key: v for key, v in status.timing.flat().items() if key.split("_")[0] not in
                             ("jitter", "late", "cycles", "overruns")}
-        out["final_state"] = status["state"]
+        out["final_state"] = status.state.value
     finally:
         client.stop()
         _set_affinity(cpus)  # the next bare loop must be free to take the loop's CPU
@@ -294,7 +297,7 @@ def run(robot: Robot, *, seconds: float = 60.0, rounds: int = 1) -> dict[str, An
             round (the bare loop needs the loop's CPU to itself), memory figures per process.
     """
     if not (isinstance(rounds, int) and rounds >= 1):
-        raise ValueError(f"rounds must be a whole number >= 1, got {rounds!r}")
+        raise ConfigError(f"rounds must be a whole number >= 1, got {rounds!r}")
     from server.control.trajectories import Sine
 
     period = robot.params.control.period

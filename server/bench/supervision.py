@@ -79,9 +79,10 @@ def measure(params: RobotParams | None = None, *, n: int = 100_000) -> dict[str,
     s = np.array([0.19, 0.19, 0.19])
     sd = np.array([0.01, -0.02, 0.0])
     ref = s + 0.001
+    saturated = np.zeros(3, dtype=np.bool_)
 
     def supervise(k: int) -> None:
-        sup.update(k * 1e-3, 1e-3, s, sd, volts, count_step=12, reference=ref, pose_code=0)
+        sup.update(k * 1e-3, 1e-3, s, sd, volts, saturated=saturated, count_step=12, reference=ref, pose_code=0)
         sup.gate(volts)
 
     out["supervisor.update+gate"] = time_calls(supervise, n)
@@ -95,7 +96,7 @@ def measure(params: RobotParams | None = None, *, n: int = 100_000) -> dict[str,
     with SharedState.create(name, replace=True) as st, SharedState.attach(name) as front:
         def publish(k: int) -> None:
             st.publish(t=k * 1e-3, period=1e-3, compute=1e-4, late=1e-5, slider_ref=ref, pose_ref=s, sliders=s,
-                       slider_vel=sd, pose=s, forces=volts, volts=volts, overruns=0, controller=1, state=3)
+                       slider_velocity=sd, pose=s, forces=volts, volts=volts, overruns=0, controller=1, state=3)
 
         out["shm publish"] = time_calls(publish, n)
         out["shm snapshot (reader)"] = time_calls(lambda k: front.snapshot(), n)
@@ -111,10 +112,8 @@ def measure(params: RobotParams | None = None, *, n: int = 100_000) -> dict[str,
 
 
 def _status_answer(p: RobotParams, n: int) -> Stats:
-    """What a front end's status() costs the loop between two periods: the status dict (timing
+    """What a front end's status() costs the loop between two periods: the typed status (timing
     summary, memory, numba counts) and its JSON, after 10 s of cycles on the virtual robot."""
-    import json
-
     from server.control.link.options import LoopOptions
     from server.control.runtime.loop import ControlLoop
     from server.io.homing import parked_sliders
@@ -125,7 +124,7 @@ def _status_answer(p: RobotParams, n: int) -> Stats:
     loop.start()
     loop.warm_up()
     loop.run_for(10_000)
-    return time_calls(lambda k: json.dumps(loop.status()), n)
+    return time_calls(lambda k: loop.status().to_json(), n)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from server.cli._common import add_robot_argument, emit, fail, load_robot_arg
+from server.cli._common import (
+    ARGUMENT_ERROR,
+    add_robot_argument,
+    check_integer,
+    check_number,
+    emit,
+    fail,
+    load_robot_arg,
+    writable_dir,
+)
 
 __all__ = ["register"]
 
@@ -54,18 +63,54 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _laws(args: argparse.Namespace, default: tuple[str, ...]) -> tuple[str, ...]:
     from server.control import load_controller_file
 
-    laws = tuple(n.strip() for n in args.controllers.split(",") if n.strip()) if args.controllers else default
+    laws = _named_laws(args) or default
     for path in args.controller_file:
         laws += tuple(n for n in load_controller_file(path) if n not in laws)
     return laws
 
 
+def _named_laws(args: argparse.Namespace) -> tuple[str, ...]:
+    if args.controllers is None:
+        return ()
+    return tuple(n.strip() for n in args.controllers.split(",") if n.strip())
+
+
+def _argument_problem(args: argparse.Namespace) -> str | None:
+    """The first bad argument's message, checked before the identification and the runs."""
+    from server.model.params import PERIOD_RANGE
+
+    problem = (check_number("--period", args.period, "s", *PERIOD_RANGE)
+               or check_integer("--seed", args.seed, 0, 2 ** 32 - 1)
+               or check_number("--payload-mismatch", args.payload_mismatch, "kg", 0.0, 1e3)
+               or check_number("--duration", args.duration, "s", 0.0, 300.0, low_open=True)
+               or check_number("--cycles", args.cycles, "", 0.0, 100.0, low_open=True)
+               or check_integer("--points", args.points, 1, 50))
+    if problem:
+        return problem
+    if args.controllers is not None:
+        from server.control import available_controllers
+
+        names = _named_laws(args)
+        if not names:
+            return f"--controllers {args.controllers!r} names no controller (comma-separated names)"
+        valid = available_controllers(args.controller_file)
+        unknown = [n for n in names if n not in valid]
+        if unknown:
+            return f"--controllers: unknown {', '.join(unknown)} (valid: {', '.join(valid)})"
+    return None
+
+
 def _run(args: argparse.Namespace) -> int:
-    from server import experiments as ex
     from server.errors import Prs3Error
-    from server.experiments.references import sweep_frequencies
 
     try:
+        out = Path(args.out) if args.out else Path("runs") / f"experiment-{args.name}"
+        problem = _argument_problem(args) or writable_dir("--out", out)
+        if problem:
+            return fail(problem, as_json=args.json, reason="argument", code=ARGUMENT_ERROR)
+        from server import experiments as ex
+        from server.experiments.references import sweep_frequencies
+
         robot = load_robot_arg(args)
         period = robot.params.control.period if args.period is None else args.period
         source = "file" if args.model else args.model_source
@@ -83,7 +128,6 @@ def _run(args: argparse.Namespace) -> int:
         else:
             result = ex.run_sweep(setup, frequencies=sweep_frequencies(args.points), cycles=args.cycles,
                                   laws=_laws(args, ex.SWEEP_LAWS), files=files)
-        out = Path(args.out) if args.out else Path("runs") / f"experiment-{args.name}"
         written = ex.write_outputs(result, out)
         saved = setup.save_identified_model(out / "identified_model.toml")
         if saved is not None:

@@ -6,7 +6,15 @@ import argparse
 import json
 from pathlib import Path
 
-from server.cli._common import add_robot_argument, load_robot_arg
+from server.cli._common import (
+    ARGUMENT_ERROR,
+    add_robot_argument,
+    check_integer,
+    check_number,
+    fail,
+    load_robot_arg,
+    writable_file,
+)
 
 __all__ = ["register"]
 
@@ -23,7 +31,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from server.model.identification import identify
+    problem = (check_integer("--periods", args.periods, 1, 200) or check_integer("--seed", args.seed, 0, 2 ** 32 - 1)
+               or check_number("--force-noise", args.force_noise, "", 0.0, 0.5)
+               or writable_file("--out", Path(args.out)))  # before the identification, not after it
+    if problem:
+        return fail(problem, as_json=args.json, reason="argument", code=ARGUMENT_ERROR)
+    from server.experiments.identification import identify
 
     robot = load_robot_arg(args)
     res = identify(robot, seed=args.seed, periods=args.periods, force_noise=args.force_noise)

@@ -7,10 +7,21 @@ import math
 
 import numpy as np
 
-from server.cli._common import add_robot_argument, emit, fail, load_robot_arg
+from server.cli._common import (
+    ARGUMENT_ERROR,
+    add_robot_argument,
+    check_integer,
+    check_number,
+    emit,
+    fail,
+    load_robot_arg,
+)
 from server.errors import KinematicsError
 
 __all__ = ["register"]
+
+_MAX_STEPS = 1001
+"""Largest workspace grid per axis: a million poses, about a second."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("workspace", help="reachable roll-pitch map at a heave")
     add_robot_argument(p)
     p.add_argument("--heave", type=float, default=None, help="heave [m] (default: home heave)")
-    p.add_argument("--steps", type=int, default=41, help="grid points per axis (>= 2)")
+    p.add_argument("--steps", type=int, default=41, help=f"grid points per axis (2 to {_MAX_STEPS})")
     p.add_argument("--span", type=float, default=None,
                    help="half-width of the roll and pitch grid [deg] (default: 1.5x the workspace range)")
     p.add_argument("--mechanism", action="store_true",
@@ -90,10 +101,13 @@ def _fk(args: argparse.Namespace) -> int:
 def _workspace(args: argparse.Namespace) -> int:
     from server.model.workspace import REASONS
 
+    problem = (check_integer("--steps", args.steps, 2, _MAX_STEPS)
+               or check_number("--heave", args.heave, "m", 0.0, 10.0)
+               or check_number("--span", args.span, "deg", 0.0, 90.0, low_open=True))
+    if problem:
+        return fail(problem, as_json=args.json, reason="argument", code=ARGUMENT_ERROR)
     robot = load_robot_arg(args)
     heave = robot.geometry.home_heave if args.heave is None else args.heave
-    if args.steps < 2:
-        return fail(f"--steps must be >= 2, got {args.steps}", as_json=args.json, reason="steps")
     span = None if args.span is None else (-math.radians(args.span), math.radians(args.span))
     wm = robot.workspace_map(heave, roll_range=span, pitch_range=span, steps=args.steps,
                              task_ranges=not args.mechanism)

@@ -1,7 +1,26 @@
-"""Control: the controller interface, the paper's nine laws (§4), the registry, trajectories."""
+"""Control: the laws and, in subpackages, everything that runs them.
 
-from server.control.controller import (ControlOutput, Controller, DynamicTermsLike, FrictionCompensation,
-                                       JointReference, JointState, ModelTerms)
+Flat in this package, the control laws and their interface: :mod:`~server.control.controller`
+(the interface, joint state and reference types), :mod:`~server.control.gains`,
+:mod:`~server.control.integrator`, :mod:`~server.control.velocity` (rate estimate),
+:mod:`~server.control.cycle` (one period: FK, rates, law, volts), the paper's nine laws (§4) in
+:mod:`~server.control.passivity` and :mod:`~server.control.inverse_dynamics`, and
+:mod:`~server.control.registry` (built-in and plug-in laws by name).
+
+Subpackages, each importing only the ones before it:
+
+- :mod:`server.control.trajectories`: task and joint trajectories, their planning, the loop's
+  reference sources and the jog limiter;
+- :mod:`server.control.safety`: the supervisor, the per-cycle limits, the plan check;
+- :mod:`server.control.link`: what front ends use: commands, the command socket, the shared
+  state, the loop's options, its launcher and :class:`~server.control.link.client.LoopClient`;
+- :mod:`server.control.runtime`: the real-time loop, its command handlers, timing, real-time
+  setup, the loop process and offline closed-loop runs.
+"""
+
+from server.control.controller import (Controller, DynamicTermsLike, FrictionCompensation, JointReference,
+                                       JointState, LawOutput, ModelTerms)
+from server.control.cycle import ControlCycle, ControlOutput, CycleResult
 from server.control.gains import GainSet, GainSpec
 from server.control.integrator import Integrator
 from server.control.inverse_dynamics import InverseDynamics, InverseDynamicsIntegral, InverseDynamicsTracking
@@ -11,8 +30,10 @@ from server.control.registry import (BUILTIN_CONTROLLERS, ENTRY_POINT_GROUP, ava
 
 __all__ = [
     "BUILTIN_CONTROLLERS",
+    "ControlCycle",
     "ControlOutput",
     "Controller",
+    "CycleResult",
     "DynamicTermsLike",
     "ENTRY_POINT_GROUP",
     "FrictionCompensation",
@@ -24,6 +45,7 @@ __all__ = [
     "InverseDynamicsTracking",
     "JointReference",
     "JointState",
+    "LawOutput",
     "ModelTerms",
     "PDG",
     "PDG0",

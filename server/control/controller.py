@@ -9,11 +9,12 @@ law only writes :meth:`Controller.compute`:
   ramped when changed while running (bumpless, see :mod:`server.control.gains`);
 * optional friction compensation (off by default, see :class:`Controller`);
 * the output limit: forces clipped to what the drive can produce (DAC range and amplifier
-  peak current, :func:`server.model.drive.force_limit`), with the saturation reported and
-  fed back to integral terms (anti-windup);
+  peak current, :func:`server.model.drive.force_limit`), with the saturation flags
+  reported (:class:`LawOutput`, read by the supervisor's saturation-time limit) and fed
+  back to integral terms (anti-windup);
 * bumpless switching (:meth:`Controller.handover`).
 
-Joint space q = (s1, s2, s3) [m]; e = q − q_d, ė = q̇ − q̇_d (DESIGN.md "Controllers").
+Joint space q = (s1, s2, s3) [m]; e = q − q_d, ė = q̇ − q̇_d (the README's Conventions, "Controllers").
 """
 
 from __future__ import annotations
@@ -22,24 +23,24 @@ import abc
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal, Protocol
+from typing import Any, ClassVar, Literal, NamedTuple, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
-from server.control.gains import GainSet, GainSpec
+from server.control.gains import GainCheck, GainSet, GainSpec
 from server.errors import ControllerError
 from server.model.drive import force_limit
 from server.model.kinematics import FKSolution
 from server.model.params import Drive, RobotParams
 
 __all__ = [
-    "ControlOutput",
     "Controller",
     "DynamicTermsLike",
     "FrictionCompensation",
     "JointReference",
     "JointState",
+    "LawOutput",
     "ModelTerms",
 ]
 
@@ -100,19 +101,19 @@ class JointReference:
         return cls(q, zero, zero)
 
 
-@dataclass(frozen=True, slots=True)
-class ControlOutput:
-    """One period's command.
+class LawOutput(NamedTuple):
+    """What a law puts out in one period: forces and their saturation (no volts).
+
+    Volts are made from ``forces`` once, by :meth:`server.control.cycle.ControlCycle.command`.
 
     Attributes:
         forces: slider forces the drive is asked for, after the output limit [N].
-        volts: DAC command for those forces [V] (before DAC quantisation).
-        saturated: joints whose demanded force was outside the drive's range.
+        saturated: joints whose demanded force was outside the drive's range (the flags the
+            supervisor's ``saturation_time`` limit counts).
         demanded: the law's force before the limit [N].
     """
 
     forces: Array
-    volts: Array
     saturated: npt.NDArray[np.bool_]
     demanded: Array
 
@@ -120,6 +121,9 @@ class ControlOutput:
 def _ro(a: np.ndarray) -> np.ndarray:
     a.setflags(write=False)
     return a
+
+
+_NONE_SATURATED = _ro(np.zeros(3, dtype=np.bool_))
 
 
 class Controller(abc.ABC):
@@ -152,6 +156,9 @@ class Controller(abc.ABC):
         gain_ramp: default duration of the linear ramp of a live gain change [s].
         transfer_time: duration over which the output offset left by a controller switch
             fades linearly to zero [s] (see :meth:`handover`).
+        gain_check: refuses gain sets on top of the declared bounds, at construction and in
+            every :meth:`set_gains` (:func:`~server.control.registry.create_controller`
+            installs the closed-loop stability bound, :mod:`server.control.stability`).
     """
 
     name: ClassVar[str] = ""
@@ -165,7 +172,8 @@ class Controller(abc.ABC):
     def __init__(self, model: ModelTerms | None, drive: Drive | RobotParams,
                  gains: Mapping[str, Any] | None = None, *,
                  friction_compensation: FrictionCompensation = "none",
-                 gain_ramp: float = 0.1, transfer_time: float = 0.2) -> None:
+                 gain_ramp: float = 0.1, transfer_time: float = 0.2,
+                 gain_check: GainCheck | None = None) -> None:
         label = self.title or self.name or type(self).__name__
         if isinstance(drive, RobotParams):
             drive = drive.drive
@@ -182,11 +190,10 @@ class Controller(abc.ABC):
         self.drive = drive
         self.friction_compensation: FrictionCompensation = friction_compensation
         self.transfer_time = float(transfer_time)
-        self._gains = GainSet(self.gain_specs, gains, owner=label, ramp_time=gain_ramp)
+        self._gains = GainSet(self.gain_specs, gains, owner=label, ramp_time=gain_ramp, check=gain_check)
         self.k: dict[str, Array] = self._gains.current
         """Gains in effect this period by name (3-vectors, ramped in place; laws read, never write)."""
         self._flo, self._fhi = force_limit(drive)
-        self._fpv = drive.force_per_volt
         self._saturation = np.zeros(3)
         self.saturated_last: Array | None = None
         """+1/−1/0 per joint if some joint saturated last period, else ``None`` (the cheap
@@ -246,22 +253,19 @@ class Controller(abc.ABC):
         self._raw, self._forces = raw, forces
         return forces
 
-    def step(self, t: float, dt: float, state: JointState, reference: JointReference) -> ControlOutput:
-        """:meth:`update`, returning forces, volts and the saturation together."""
-        self.update(t, dt, state, reference)
-        return self.last_output  # type: ignore[return-value]
+    def step(self, t: float, dt: float, state: JointState, reference: JointReference) -> LawOutput:
+        """:meth:`update`, returning the forces with their saturation flags."""
+        forces = self.update(t, dt, state, reference)
+        saturated = _NONE_SATURATED if self.saturated_last is None else _ro(self._saturation != 0.0)
+        return LawOutput(forces, saturated, _ro(np.array(self._raw)))
 
     @property
-    def last_output(self) -> ControlOutput | None:
-        """The command of the last :meth:`update` (``None`` before the first).
-
-        Volts are forces / (2π/lead·K_t·K_amp), as :func:`server.model.drive.forces_to_volts`
-        gives them for the limited forces.
-        """
+    def last_output(self) -> LawOutput | None:
+        """The output of the last :meth:`update` (``None`` before the first)."""
         if self._forces is None:
             return None
-        return ControlOutput(self._forces, _ro(self._forces / self._fpv),
-                             _ro(self._saturation != 0.0), _ro(np.array(self._raw)))
+        saturated = _NONE_SATURATED if self.saturated_last is None else _ro(self._saturation != 0.0)
+        return LawOutput(self._forces, saturated, _ro(np.array(self._raw)))
 
     @property
     def saturation(self) -> Array:
@@ -279,14 +283,20 @@ class Controller(abc.ABC):
         """The gains in effect this period (differ from :attr:`gains` during a ramp)."""
         return {k: _ro(v.copy()) for k, v in self.k.items()}
 
-    def set_gains(self, gains: Mapping[str, Any], *, ramp: float | None = None) -> None:
+    def check_gains(self, gains: Mapping[str, Any]) -> None:
+        """Raise :class:`~server.errors.InvalidGain` if :meth:`set_gains` would refuse ``gains``."""
+        self._gains.check_values(gains)
+
+    def set_gains(self, gains: Mapping[str, Any], *, ramp: float | None = None, explain: bool = True) -> None:
         """Change gains while running, bumplessly (validated; on error nothing changes).
 
         Args:
             gains: new values by name (scalars or 3-vectors).
             ramp: ramp duration [s]; ``None``: the controller's ``gain_ramp``; 0: at once.
+            explain: a refusal names the largest safe value (a search of ~1 ms); False for the
+                loop's thread once :meth:`check_gains` judged the change off it.
         """
-        self._gains.set(gains, ramp=ramp)
+        self._gains.set(gains, ramp=ramp, explain=explain)
 
     # -- switching -------------------------------------------------------------------------
     def handover(self, forces: npt.ArrayLike, state: JointState, reference: JointReference,

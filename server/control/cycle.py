@@ -1,9 +1,15 @@
 """One control period's computation, shared by the real-time loop and offline experiments.
 
 measured sliders -> forward kinematics (warm-started, paper eqs. 1–4) -> velocity estimate
--> control law -> forces and volts. Timing, safety, I/O and commands belong to the caller
-(the real-time loop or an experiment runner); this class only computes, so both run the
-exact same control path.
+-> control law -> forces and saturation flags -> volts. Timing, safety, I/O and commands
+belong to the caller (the real-time loop or an experiment runner); this class only
+computes, so both run the exact same control path.
+
+The drive chain has one home: a law returns forces limited to the drive's range with its
+saturation flags (:class:`~server.control.controller.LawOutput`); :meth:`ControlCycle.command`
+turns them into volts with :func:`server.model.drive.forces_to_volts`, the only place where
+forces become volts (hard-stop homing, :mod:`server.control.homing`, goes through it too);
+the supervisor's saturation-time limit reads the law's flags; the hardware's clip is a guard.
 """
 
 from __future__ import annotations
@@ -14,14 +20,33 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from server.control.controller import ControlOutput, Controller, JointReference, JointState
+from server.control.controller import Controller, JointReference, JointState, LawOutput
 from server.control.velocity import VelocityEstimator
+from server.model.drive import DriveScale, forces_to_volts
 from server.model.kinematics import FKSolution
 from server.model.robot import Robot
 
-__all__ = ["ControlCycle", "CycleResult"]
+__all__ = ["ControlCycle", "ControlOutput", "CycleResult"]
 
 Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    """One period's command: the law's output and the volts made from it.
+
+    Attributes:
+        forces: slider forces the drive is asked for, after the law's output limit [N].
+        volts: DAC command for those forces [V] (before DAC quantisation),
+            :func:`server.model.drive.forces_to_volts` of ``forces``.
+        saturated: joints whose demanded force was outside the drive's range (the law's flags).
+        demanded: the law's force before the limit [N].
+    """
+
+    forces: Array
+    volts: Array
+    saturated: npt.NDArray[np.bool_]
+    demanded: Array
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,6 +80,8 @@ class ControlCycle:
     def __init__(self, robot: Robot, controller: Controller, *, velocity_cutoff: float | None = 50.0,
                  fk_tol: float = 1e-11) -> None:
         self.robot = robot
+        self.drive = DriveScale.of(robot.params.drive)
+        """The robot's drive scale (forces -> volts)."""
         self.controller = controller
         self.velocity = VelocityEstimator(velocity_cutoff)
         self.fk_tol = fk_tol
@@ -84,10 +111,20 @@ class ControlCycle:
         t0 = time.perf_counter_ns()
         state, iterations = self.estimate(dt, sliders)
         t1 = time.perf_counter_ns()
-        output = self.controller.step(t, dt, state, reference)
+        output = self.command(self.controller.step(t, dt, state, reference))
         t2 = time.perf_counter_ns()
         self._last = CycleResult(state, output, iterations, t1 - t0, t2 - t1)
         return self._last
+
+    def command(self, law: LawOutput) -> ControlOutput:
+        """The volts for a law's output: V = F / (2π/lead·K_t·K_amp) (:func:`forces_to_volts`).
+
+        The one conversion of the drive chain; the law's saturation flags pass unchanged.
+        """
+        forces, saturated, demanded = law
+        volts, _ = forces_to_volts(self.drive, forces)
+        volts.setflags(write=False)
+        return ControlOutput(forces, volts, saturated, demanded)
 
     def switch(self, controller: Controller, reference: JointReference, t: float = 0.0) -> None:
         """Hand control to another law between periods, bumplessly (its first output equals the

@@ -12,7 +12,7 @@ the signal the gain multiplies.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Collection, Iterable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
@@ -22,9 +22,12 @@ import numpy.typing as npt
 
 from server.errors import InvalidGain
 
-__all__ = ["GainSet", "GainSpec", "as_joint_vector"]
+__all__ = ["GainCheck", "GainSet", "GainSpec", "as_joint_vector"]
 
 Array = npt.NDArray[np.float64]
+GainCheck = Callable[[Mapping[str, Array], Collection[str]], None]
+"""A check of a complete gain set (e.g. closed-loop stability, :mod:`server.control.stability`):
+called with every gain and the names being changed; raises :class:`InvalidGain` to refuse."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,9 @@ class GainSpec:
             owner: controller name to start the message with.
         """
         where = f"{owner} gain '{self.name}' [{self.unit}]".lstrip()
+        if _not_a_number(value):  # float(True) is 1.0 and float("5") is 5.0: neither is a gain
+            raise InvalidGain(f"{where} must be a number or 3 numbers (one per joint), not a bool or a string, "
+                              f"got {value!r}")
         try:
             arr = np.array(value, dtype=np.float64)
         except (TypeError, ValueError):
@@ -100,6 +106,17 @@ class GainSpec:
                 "symbol": self.symbol, "description": self.description}
 
 
+def _not_a_number(value: Any) -> bool:
+    """True for a bool or a string, alone or inside a (nested) list, tuple or array."""
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        return True
+    if isinstance(value, np.ndarray):
+        return value.dtype.kind not in "iuf"
+    if isinstance(value, (list, tuple)):
+        return any(_not_a_number(v) for v in value[:3])  # longer ones are refused for their length
+    return False
+
+
 def as_joint_vector(value: npt.ArrayLike, name: str, unit: str) -> Array:
     """A finite 3-vector from a scalar or 3 values, else :class:`InvalidGain` naming it."""
     return GainSpec(name, unit, 0.0, lower=-math.inf, positive=False).validate(value)
@@ -116,15 +133,21 @@ class GainSet:
         values: gains to start with (missing ones take their default).
         owner: controller name used in error messages.
         ramp_time: default duration of the linear ramp to new values [s].
+        check: refuses gain sets beyond the declared bounds (the starting gains and every
+            :meth:`set`), e.g. unstable ones; ``None``: the declared bounds only.
     """
 
     def __init__(self, specs: Iterable[GainSpec], values: Mapping[str, Any] | None = None, *,
-                 owner: str = "", ramp_time: float = 0.1) -> None:
+                 owner: str = "", ramp_time: float = 0.1, check: GainCheck | None = None) -> None:
         self.specs: dict[str, GainSpec] = {s.name: s for s in specs}
         self.owner = owner
         self.ramp_time = self._check_ramp(ramp_time)
+        self.check = check
         start = {n: s.validate(s.default, owner=owner) for n, s in self.specs.items()}
-        start.update(self._validated(values or {}))
+        given = self._validated(values or {})
+        start.update(given)
+        if check is not None:
+            check(start, tuple(given) or tuple(start))
         self.current: dict[str, Array] = {n: np.array(v) for n, v in start.items()}
         self._start = {n: np.array(v) for n, v in start.items()}
         self._target = dict(start)
@@ -155,13 +178,32 @@ class GainSet:
             out[name] = spec.validate(value, owner=self.owner)
         return out
 
-    def set(self, values: Mapping[str, Any], *, ramp: float | None = None) -> None:
+    def check_values(self, values: Mapping[str, Any]) -> None:
+        """Raise :class:`InvalidGain` if :meth:`set` would refuse ``values``; change nothing.
+
+        For a command path that judges a gain change before the loop's thread applies it (the
+        stability bound's refusal searches for the largest safe value: about a millisecond).
+        """
+        new = self._validated(values)
+        if self.check is not None and new:
+            self.check({**self._target, **new}, tuple(new))
+
+    def set(self, values: Mapping[str, Any], *, ramp: float | None = None, explain: bool = True) -> None:
         """Move to new values over ``ramp`` seconds (default: ``ramp_time``; 0: at once).
 
-        Every value is validated first; on an error nothing changes.
+        Every value is validated first, then the whole set by ``check``; on an error nothing
+        changes. ``explain=False`` (the loop's thread, after :meth:`check_values` judged the
+        change elsewhere) uses the check's ``quick`` form where it has one: a refusal then names
+        the failed criterion but not the largest safe value, whose search takes milliseconds.
         """
         new = self._validated(values)
         duration = self.ramp_time if ramp is None else self._check_ramp(ramp)
+        if self.check is not None and new:
+            quick = getattr(self.check, "quick", None)
+            if not explain and quick is not None:
+                quick({**self._target, **new})  # bounded time: no search for the largest safe value
+            else:
+                self.check({**self._target, **new}, tuple(new))
         for name, arr in self.current.items():
             self._start[name][:] = arr
         self._target.update(new)

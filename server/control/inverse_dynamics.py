@@ -6,7 +6,7 @@ q̈ = v when the model is exact (eqs. 21-23), with
     tracking                v = q̈_d − K_d·ė − K_p·e
     tracking with integral  v = q̈_d − K_d·ė − K_p·e − K_i·∫e dt
 (the paper prints q̇ in the tracking rows of Table 4; the tracking laws need ė, see
-DESIGN.md). Gains here act on accelerations: K_p [1/s²], K_d [1/s], K_i [1/s³]; the
+the README's Conventions). Gains here act on accelerations: K_p [1/s²], K_d [1/s], K_i [1/s³]; the
 defaults place both closed-loop poles near −30 rad/s (K_p = ω², K_d = 2ω).
 """
 

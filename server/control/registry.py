@@ -29,6 +29,7 @@ from server.control.controller import Controller, ModelTerms
 from server.control.gains import GainSpec
 from server.control.inverse_dynamics import InverseDynamics, InverseDynamicsIntegral, InverseDynamicsTracking
 from server.control.passivity import PDG, PDG0, PID, PadenPanja, SadeghHorowitz, SlotineLi
+from server.control.stability import guard
 from server.errors import ControllerError
 from server.model.params import Drive, RobotParams
 
@@ -161,8 +162,13 @@ def available_controllers(files: Iterable[str | Path] = (), *, strict: bool = Fa
 
 def create_controller(name: str | type[Controller], model: ModelTerms | None,
                       drive: Drive | RobotParams, gains: Mapping[str, Any] | None = None, *,
-                      files: Iterable[str | Path] = (), **options: Any) -> Controller:
-    """Build a controller by name (or class) with validated gains.
+                      files: Iterable[str | Path] = (), period: float | None = None,
+                      **options: Any) -> Controller:
+    """Build a controller by name (or class) with validated gains, bounded by stability.
+
+    With the robot's :class:`RobotParams` as ``drive``, a built-in law's gains are also
+    checked against the sampled closed loop's stability at ``period``
+    (:mod:`server.control.stability`), now and on every ``set_gains``.
 
     Args:
         name: registry name (``"paden-panja"``; ``"PD+G"`` and ``"pd_g"`` also work) or a class.
@@ -170,12 +176,15 @@ def create_controller(name: str | type[Controller], model: ModelTerms | None,
         drive: drive parameters (or the robot's :class:`RobotParams`).
         gains: gains by name; missing ones take the class's defaults.
         files: extra controller files to search (``--controller-file``).
+        period: the loop's control period [s] for the stability bound; default the robot
+            file's ``control.period``.
         **options: keyword options of :class:`Controller` (``friction_compensation``,
-            ``gain_ramp``, ``transfer_time``).
+            ``gain_ramp``, ``transfer_time``, ``gain_check``).
 
     Raises:
         ControllerError: unknown name (the message lists the valid ones) or a bad class.
-        InvalidGain: a gain is unknown, malformed or out of bounds.
+        InvalidGain: a gain is unknown, malformed, out of bounds, or beyond stability (the
+            message gives the largest stable value at the period).
     """
     if inspect.isclass(name):
         cls = check_controller_class(name)
@@ -185,4 +194,7 @@ def create_controller(name: str | type[Controller], model: ModelTerms | None,
         if key not in registry:
             raise ControllerError(f"unknown controller {name!r} (valid: {', '.join(registry)})")
         cls = registry[key]
+    if isinstance(drive, RobotParams) and "gain_check" not in options:
+        options["gain_check"] = guard(cls, drive, model, period,
+                                      friction_compensation=options.get("friction_compensation", "none"))
     return cls(model, drive, gains, **options)

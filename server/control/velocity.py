@@ -13,6 +13,8 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from server.errors import ConfigError
+
 __all__ = ["VelocityEstimator"]
 
 Array = npt.NDArray[np.float64]
@@ -27,7 +29,7 @@ class VelocityEstimator:
 
     def __init__(self, cutoff: float | None = 50.0) -> None:
         if cutoff is not None and not (cutoff > 0.0):
-            raise ValueError(f"velocity cutoff must be > 0 Hz (or None), got {cutoff!r}")
+            raise ConfigError(f"velocity cutoff must be > 0 Hz (or None), got {cutoff!r}")
         self.cutoff = math.inf if cutoff is None else float(cutoff)
         self._last: Array | None = None
         self._v = np.zeros(3)

@@ -20,8 +20,10 @@ import numpy as np
 import numpy.typing as npt
 
 from server.errors import ConfigError
+from server.experiments.identification import identify
 from server.io.sim import SimHardware
 from server.model.dynamics import DynamicModel, standard_parameters
+from server.model.identification import IdentificationResult
 from server.model.params import RobotParams
 from server.model.robot import Robot
 
@@ -42,8 +44,8 @@ class Conditions:
             identification on the virtual robot first), ``"file"`` (``model_file``),
             ``"nominal"`` (the robot file's values: the plant's own model, less any
             payload), ``"perturbed"`` (nominal with seeded relative errors of
-            ``perturbation`` on every inertial and friction parameter — the stand-in when
-            identification is not available).
+            ``perturbation`` on every inertial and friction parameter — a harder case than
+            identification, and independent of it).
         model_file: identified-model file (``prs3 identify``) when ``model == "file"``.
         payload_mismatch: payload on the platform that the model does not know [kg].
         static_friction_ratio: breakaway force / Coulomb friction of the plant (stiction).
@@ -63,8 +65,8 @@ class Conditions:
     perturbation: float = 0.05
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.period) and 0.0 < self.period <= 0.05):
-            raise ConfigError(f"period must be in (0, 0.05] [s], got {self.period!r}")
+        if not (math.isfinite(self.period) and 1e-4 <= self.period <= 0.05):  # below 0.1 ms: hours per run
+            raise ConfigError(f"period must be in [0.0001, 0.05] [s], got {self.period!r}")
         if self.model not in _SOURCES:
             raise ConfigError(f"model must be one of {', '.join(_SOURCES)}, got {self.model!r}")
         if self.model == "file" and not self.model_file:
@@ -89,8 +91,7 @@ class Setup:
         model: the dynamic model the laws use.
         conditions: the conditions asked for.
         model_description: where the model came from, in words.
-        model_source: the source actually used (``"perturbed"`` when identification was
-            asked for but is not available).
+        model_source: the source used (:attr:`Conditions.model`).
     """
 
     robot: Robot
@@ -100,22 +101,14 @@ class Setup:
     model_description: str
     model_source: str
     info: dict[str, Any] = field(default_factory=dict)
-    identification: Any = field(default=None, repr=False)
+    identification: IdentificationResult | None = field(default=None, repr=False)
     """The identification result when the model was identified here (else ``None``)."""
 
     def save_identified_model(self, path: str | Path) -> Path | None:
         """Write the model identified here as a model file (reuse with ``--model``); ``None`` if none."""
-        result = self.identification
-        if result is None:
+        if self.identification is None:
             return None
-        if hasattr(result, "save"):
-            return Path(result.save(path, self.robot))
-        from server.model.model_file import save_model
-
-        est = result.estimate
-        return save_model(path, self.robot.params, result.base, est.values, est.std,
-                          condition_number=float(est.condition),
-                          validation_force_rms_percent=float(result.validation_error_percent))
+        return Path(self.identification.save(path, self.robot))
 
     @property
     def period(self) -> float:
@@ -166,20 +159,12 @@ def _perturbed(params: RobotParams, relative: float, seed: int) -> DynamicModel:
                         gravity=params.gravity)
 
 
-def _identified(robot: Robot, seed: int) -> tuple[DynamicModel, dict[str, Any], Any] | None:
-    """Identify the model on the virtual robot, if identification is available."""
-    try:
-        from server.model.identification import identify  # type: ignore[attr-defined]
-    except ImportError:
-        return None
+def _identified(robot: Robot, seed: int) -> tuple[DynamicModel, dict[str, Any], IdentificationResult]:
+    """Identify the model on the virtual robot (:func:`server.experiments.identification.identify`)."""
     result = identify(robot, seed=seed)
-    model = result.model(robot) if callable(result.model) else result.model
-    info: dict[str, Any] = {}
-    for key in ("validation_error_percent", "planned_condition"):
-        value = getattr(result, key, None)
-        if isinstance(value, (int, float)):
-            info[f"identification_{key}"] = float(value)
-    return model, info, result
+    info = {"identification_validation_error_percent": float(result.validation_error_percent),
+            "identification_planned_condition": float(result.planned_condition)}
+    return result.model(robot), info, result
 
 
 PAYLOAD_RADIUS, PAYLOAD_HEIGHT = 0.08, 0.05
@@ -221,16 +206,13 @@ def prepare(robot: Robot, conditions: Conditions) -> Setup:
         model = DynamicModel.from_params(params)
         text = "nominal (the robot file's parameters: exact for the plant unless a payload is added)"
     else:
-        found = _identified(robot, c.seed) if c.model == "identified" else None
-        if found is not None:
-            model, info, identification = found
-            text = f"identified on the virtual robot (server.model.identification, seed {c.seed})"
+        if c.model == "identified":
+            model, info, identification = _identified(robot, c.seed)
+            text = f"identified on the virtual robot (server.experiments.identification, seed {c.seed})"
         else:
-            source = "perturbed"
             model = _perturbed(params, c.perturbation, c.seed)
-            why = " (identification not available)" if c.model == "identified" else ""
             text = (f"nominal with seeded {c.perturbation:.0%} relative errors on every inertial and "
-                    f"friction parameter{why}")
+                    f"friction parameter")
     if c.payload_mismatch > 0.0:
         text += (f"; the plant carries {c.payload_mismatch:g} kg of payload the model does not know "
                  f"(a cylinder r = {PAYLOAD_RADIUS:g} m, h = {PAYLOAD_HEIGHT:g} m on the platform)")

@@ -8,6 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from server.errors import ConfigError
+
 __all__ = ["ErrorRow", "error_row", "slope"]
 
 Array = npt.NDArray[np.float64]
@@ -47,7 +49,7 @@ def error_row(controller: str, error: Array, *, kind: str) -> ErrorRow:
     elif kind == "table6":
         rms = np.sqrt((e ** 2).mean(axis=0))
     else:
-        raise ValueError(f"kind must be 'table5' or 'table6', got {kind!r}")
+        raise ConfigError(f"kind must be 'table5' or 'table6', got {kind!r}")
     def t(a: Array) -> tuple[float, float, float]:
         return (float(a[0]), float(a[1]), float(a[2]))
     return ErrorRow(controller, t(e.sum(axis=0)), t(rms), kind, t(np.abs(e).max(axis=0)))

@@ -17,16 +17,16 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # files only: no display, and safe in worker processes
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import numpy.typing as npt  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import numpy.typing as npt
 
-from server.control.runtime.runner import RunLog  # noqa: E402
+from server.control.runtime.runner import RunLog
 
 __all__ = ["error_figure", "joint_figure", "sweep_figure", "task_space_figure"]
 
 _JOINTS = ("q1 (s1)", "q6 (s2)", "q8 (s3)")
-_REF_STYLE = dict(color="green", lw=1.6, label="reference")
+_REF_STYLE = {"color": "green", "lw": 1.6, "label": "reference"}
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
@@ -45,7 +45,7 @@ def task_space_figure(logs: Mapping[str, RunLog], reference: npt.NDArray[np.floa
     t = next(iter(logs.values())).t
     for i, ax in enumerate(axes):
         ax.plot(t, reference[: len(t), i] * scale[i], **_REF_STYLE)
-        for name, log in logs.items():
+        for log in logs.values():
             ax.plot(log.t, log.pose[:, i] * scale[i], lw=1.0, label=log.controller)
         ax.set_ylabel(labels[i])
         ax.grid(alpha=0.3)

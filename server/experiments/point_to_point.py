@@ -39,7 +39,10 @@ def run_point_to_point(setup: Setup, *, hold: float = 2.0, laws: Sequence[str] =
     rows, logs, task_refs = [], {}, {}
     for i, name in enumerate(laws):
         controller = build_controller(setup, choices[name], files=files)
-        log = run_law(setup, controller, lambda k, t: refs[k], schedule.steps, schedule.sliders[0], run=i)
+        # The paper's set-point steps break the loop's following-error and slider-speed limits
+        # by design: the run lists those violations instead of stopping at the first.
+        log = run_law(setup, controller, lambda k, t: refs[k], schedule.steps, schedule.sliders[0], run=i,
+                      on_violation="record")
         logs[name], task_refs[name] = log, task
         rows.append(Row(name, error_row(log.controller, log.error, kind="table5"), name))
     summary = {"set_points": [[float(v) for v in p] for p in schedule.poses],

@@ -13,7 +13,13 @@ import numpy as np
 import numpy.typing as npt
 
 from server.control.controller import JointReference
-from server.control.trajectories import JointTrajectory, MultiSine, Sine, SineComponent, plan
+from server.control.trajectories import (
+    JointTrajectory,
+    MultiSine,
+    Sine,
+    SineComponent,
+    plan,
+)
 from server.model.robot import Robot
 
 __all__ = ["SetPoints", "multisine", "set_points", "sweep_frequencies", "sweep_sine"]
@@ -44,7 +50,7 @@ class SetPoints:
     @property
     def steps(self) -> int:
         """Control periods in the whole schedule."""
-        return int(round(sum(self.holds) / self.period))
+        return round(sum(self.holds) / self.period)
 
     def _index(self) -> npt.NDArray[np.int64]:
         ends = np.round(np.cumsum(self.holds) / self.period).astype(np.int64)

@@ -9,6 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from server.control.runtime.runner import RunLog
+from server.errors import NotFoundError
 from server.experiments.metrics import ErrorRow
 
 __all__ = ["ExperimentResult", "Row"]
@@ -16,8 +17,8 @@ __all__ = ["ExperimentResult", "Row"]
 Array = npt.NDArray[np.float64]
 
 _TITLES = {
-    "table5": ("Σe", "√(Σe²)", "Robot position errors (sum and root of the sum of squares) for point-to-point "
-                               "control (the paper's Table 5)"),
+    "table5": ("Σe", "√(Σe²)", ("Robot position errors (sum and root of the sum of squares) for point-to-point "
+                                "control (the paper's Table 5)")),
     "table6": ("Σe", "√(Σe²/n)", "Robot position errors (sum and RMS) for tracking control (the paper's Table 6)"),
 }
 
@@ -76,7 +77,7 @@ class ExperimentResult:
         for r in self.rows:
             if r.name == name and (frequency is None or r.frequency == frequency):
                 return r
-        raise KeyError(f"no row for {name!r} (rows: {', '.join(sorted({r.name for r in self.rows}))})")
+        raise NotFoundError(f"no row for {name!r} (rows: {', '.join(sorted({r.name for r in self.rows}))})")
 
     def as_dict(self) -> dict[str, Any]:
         """The JSON form (``--json``): metadata and the rows (errors in metres)."""
@@ -108,8 +109,8 @@ class ExperimentResult:
             gains = ", ".join(f"{k} = {_fmt(v)}" for k, v in g["gains"].items()) or "defaults"
             lines.append(f"- {g['controller']}: {gains}; friction compensation: {g['friction_compensation']}"
                          + (f" ({g['note']})" if g.get("note") else ""))
-        lines += ["", "q1, q6, q8 are the paper's names of the slider heights s1, s2, s3; "
-                  "e = q − q_d per control period."]
+        lines += ["", ("q1, q6, q8 are the paper's names of the slider heights s1, s2, s3; "
+                       "e = q − q_d per control period.")]
         return "\n".join(lines) + "\n"
 
 

@@ -47,7 +47,10 @@ def run_sweep(setup: Setup, *, frequencies: Sequence[float] | None = None, cycle
         traj = sweep_sine(setup.robot, setup.period, f, amplitude=amplitude, cycles=cycles)
         for name in laws:
             controller = build_controller(setup, choices[name], files=files)
-            log = run_law(setup, controller, lambda k, t: traj.at(k), len(traj), traj.position[0], run=run)
+            # Sweeping up to where tracking fails breaks the following-error limit by design:
+            # the run lists the violations instead of stopping at the first.
+            log = run_law(setup, controller, lambda k, t: traj.at(k), len(traj), traj.position[0], run=run,  # noqa: B023  # run now
+                          on_violation="record")
             run += 1
             key = f"{name}-{f:.3f}hz"
             logs[key], task_refs[key] = log, traj.task.pose

@@ -3,15 +3,13 @@
 from server.io.comedi import ComediHardware
 from server.io.encoders import Encoders, counts_from_positions, unwrap_step
 from server.io.hardware import HardwareInterface, Lifecycle, Status
-from server.io.homing import HardStopHoming, Homeable, HomingStatus, home_at_known_pose, parked_sliders
+from server.io.homing import Homeable, home_at_known_pose, parked_sliders
 
 __all__ = [
     "ComediHardware",
     "Encoders",
-    "HardStopHoming",
     "HardwareInterface",
     "Homeable",
-    "HomingStatus",
     "Lifecycle",
     "Status",
     "counts_from_positions",

@@ -12,6 +12,13 @@ D/A codes are computed here, not with ``comedi_from_phys``: code k puts out
 lo + k·(hi − lo)/2^bits (the PCI-1720 gives 0x800 = 0 V and 0xFFF = +9.995 V on ±10 V), the
 convention :func:`server.model.drive.quantize_dac` models; ``comedi_from_phys`` divides by
 maxdata instead and would be off by up to one code from the model.
+
+Digital outputs on ``dio_device``/``dio_subdevice``: the amplifier enable
+(``enable_channel``), the brake release (``brake_channel``, high releases; only with
+``holding_brakes``) and the watchdog output (``watchdog_channel``), toggled on every write
+for a watchdog relay in series with the amplifier enable (README, "Real hardware").
+:func:`make_safe` opens the cards afresh and puts out 0 V, enable off and brakes engaged:
+the guardian process calls it when the loop process has died.
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ from server.io import _libcomedi as C
 from server.io.hardware import HardwareInterface
 from server.model.params import RobotParams
 
-__all__ = ["ComediHardware"]
+__all__ = ["ComediHardware", "make_safe"]
 
 
 class ComediHardware(HardwareInterface):
@@ -53,6 +60,7 @@ class ComediHardware(HardwareInterface):
         self._ao_max = 0
         self._samples: list[Any] = []
         self._level_on = 0 if hw.enable_active_low else 1
+        self._watchdog_bit = 0
 
     # -- primitives ----------------------------------------------------------------------------
     def _open(self) -> None:
@@ -97,6 +105,21 @@ class ComediHardware(HardwareInterface):
         level = self._level_on if enabled else 1 - self._level_on
         if self._lib.comedi_dio_write(handle, hw.dio_subdevice, hw.enable_channel, level) < 0:
             raise HardwareError(self._call_failed("comedi_dio_write", "dio", hw.dio_subdevice, hw.enable_channel))
+
+    def _set_brakes(self, engaged: bool) -> None:
+        self._dio_write(self.params.hardware.brake_channel, 0 if engaged else 1, "brake line")
+
+    def _toggle_watchdog(self) -> None:
+        self._watchdog_bit ^= 1
+        self._dio_write(self.params.hardware.watchdog_channel, self._watchdog_bit, "watchdog output")
+
+    def _dio_write(self, chan: int, level: int, what: str) -> None:
+        sub = self.params.hardware.dio_subdevice
+        handle = self._handles.get(self._paths["dio"])
+        if handle is None:
+            raise HardwareError(f"{what}: device not open")
+        if self._lib.comedi_dio_write(handle, sub, chan, level) < 0:
+            raise HardwareError(self._call_failed("comedi_dio_write", "dio", sub, chan))
 
     # -- configure-time checks -----------------------------------------------------------------
     def _open_device(self, path: str, role: str) -> Any:
@@ -158,12 +181,14 @@ class ComediHardware(HardwareInterface):
 
     def _check_dio(self) -> None:
         hw = self.params.hardware
-        kind = self._check_subdevice("dio", hw.dio_subdevice, (C.SUBD_DO, C.SUBD_DIO), (hw.enable_channel,),
-                                     "dio_subdevice", "enable_channel")
+        channels = _output_lines(hw)
+        kind = self._check_subdevice("dio", hw.dio_subdevice, (C.SUBD_DO, C.SUBD_DIO), tuple(channels.values()),
+                                     "dio_subdevice", "/".join(channels))
         if kind == C.SUBD_DIO:
             handle = self._handles[self._paths["dio"]]
-            if self._lib.comedi_dio_config(handle, hw.dio_subdevice, hw.enable_channel, C.COMEDI_OUTPUT) < 0:
-                raise HardwareError(self._call_failed("comedi_dio_config", "dio", hw.dio_subdevice, hw.enable_channel))
+            for chan in channels.values():
+                if self._lib.comedi_dio_config(handle, hw.dio_subdevice, chan, C.COMEDI_OUTPUT) < 0:
+                    raise HardwareError(self._call_failed("comedi_dio_config", "dio", hw.dio_subdevice, chan))
 
     def _check_subdevice(self, role: str, sub: int, kinds: tuple[int, ...], channels: tuple[int, ...],
                          sub_key: str, chan_key: str) -> int:
@@ -195,3 +220,59 @@ class ComediHardware(HardwareInterface):
 
 
 _DEVICE_KEY = {"ao": "device", "counter": "counter_device", "dio": "dio_device"}
+
+
+def _output_lines(hw: Any) -> dict[str, int]:
+    """The digital outputs in use, by robot-file key."""
+    lines = {"enable_channel": hw.enable_channel}
+    if hw.holding_brakes:
+        lines["brake_channel"] = hw.brake_channel
+    lines["watchdog_channel"] = hw.watchdog_channel
+    return lines
+
+
+def make_safe(params: RobotParams, *, lib: Any = None, library: str = C.LIBRARY) -> None:
+    """Open the cards afresh and leave them safe: 0 V on the D/A channels, amplifier enable
+    off, brakes engaged (release line low); for the guardian after the loop process died.
+
+    Every step is tried even if an earlier one failed (a dead D/A card must not keep the
+    enable line on); the devices are closed again.
+
+    Raises:
+        HardwareError: a step failed (the first failure named; the others were still tried).
+    """
+    hw, drive = params.hardware, params.drive
+    lib = lib if lib is not None else C.load(library)
+    errors: list[str] = []
+    handles: dict[str, Any] = {}
+
+    def device(path: str) -> Any:
+        if path not in handles:
+            handles[path] = lib.comedi_open(path.encode())
+            if not handles[path]:
+                errors.append(f"cannot open {path}")
+        return handles[path]
+
+    ao = device(hw.device)
+    if ao:
+        lo, hi = drive.dac_range
+        for chan in hw.ao_channels:
+            index = hw.ao_range if hw.ao_range >= 0 else lib.comedi_find_range(ao, hw.ao_subdevice, chan,
+                                                                             C.UNIT_VOLT, lo, hi)
+            maxdata = lib.comedi_get_maxdata(ao, hw.ao_subdevice, chan)
+            code = round((0.0 - lo) * (maxdata + 1) / (hi - lo))
+            if index < 0 or lib.comedi_data_write(ao, hw.ao_subdevice, chan, index, C.AREF_GROUND, code) < 0:
+                errors.append(f"0 V on {hw.device} subdevice {hw.ao_subdevice} channel {chan}")
+    dio = device(hw.dio_device or hw.device)
+    if dio:
+        off = 1 if hw.enable_active_low else 0
+        levels = [(hw.enable_channel, off)] + ([(hw.brake_channel, 0)] if hw.holding_brakes else [])
+        for chan, level in levels:
+            if lib.comedi_dio_write(dio, hw.dio_subdevice, chan, level) < 0:
+                errors.append(f"line {chan} to {level} on {hw.dio_device or hw.device}")
+    for handle in handles.values():
+        if handle:
+            lib.comedi_close(handle)
+    if errors:
+        raise HardwareError(f"make_safe could not make every output safe: {'; '.join(errors)}")
+

@@ -16,6 +16,8 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from server.errors import ConfigError
+
 __all__ = ["Encoders", "counts_from_positions", "unwrap_step"]
 
 
@@ -56,9 +58,9 @@ class Encoders:
 
     def __init__(self, counts_per_metre: float, *, bits: int = 32, signs: Sequence[int] = (1, 1, 1)) -> None:
         if not counts_per_metre > 0.0:
-            raise ValueError(f"counts_per_metre must be > 0 [count/m], got {counts_per_metre!r}")
+            raise ConfigError(f"counts_per_metre must be > 0 [count/m], got {counts_per_metre!r}")
         if any(s not in (-1, 1) for s in signs) or len(signs) != 3:
-            raise ValueError(f"signs must be three values of +1 or -1, got {list(signs)}")
+            raise ConfigError(f"signs must be three values of +1 or -1, got {list(signs)}")
         self._bits = int(bits)
         self._metres = [s / counts_per_metre for s in signs]  # metres per count, signed
         self._last = [0, 0, 0]

@@ -9,8 +9,18 @@ Lifecycle (ros2_control's managed states)::
 
 Each transition calls its ``on_*`` hook. The hooks are written once here in terms of five
 primitives a backend provides (open/close the device, read raw counts, write volts, switch
-the amplifiers), so a backend is small and the safe sequencing (0 V before the amplifiers
-are enabled, 0 V and disabled before anything is closed) lives in one place.
+the amplifiers) and two with a default (the brake line, the watchdog output), so a backend
+is small and the safe sequencing (0 V before the amplifiers are enabled, 0 V, disabled and
+brakes engaged before anything is closed) lives in one place.
+
+Holding brakes (``hardware.holding_brakes``) are spring-applied: engaged whenever the
+release line is off. They are released when the amplifiers are enabled and engaged when
+they are disabled; :meth:`HardwareInterface.engage_brakes` engages them with the amplifiers
+still on (the end of a category-1 stop: hold under power until the brakes hold, then cut).
+:attr:`HardwareInterface.brakes_settled` says when the last brake command has taken effect
+(``brake_engage_time`` / ``brake_release_time`` of writes later). Every :meth:`write` also
+toggles the watchdog output, which a hardware watchdog relay in series with the amplifier
+enable watches (README, "Real hardware").
 
 Each cycle the loop calls::
 
@@ -21,6 +31,11 @@ Each cycle the loop calls::
 
 ``read`` and ``write`` never raise: a failure returns :attr:`Status.ERROR` and the message is
 kept in :attr:`HardwareInterface.last_error` for the safety supervisor.
+
+The clip of the command to the drive's volt range in :meth:`HardwareInterface.write` is a
+guard only: the law already limits its forces to the drive's range and reports its
+saturation, and forces become volts once (:meth:`server.control.cycle.ControlCycle.command`);
+the guard keeps a wrong caller from commanding more than the amplifiers take.
 """
 
 from __future__ import annotations
@@ -89,6 +104,10 @@ class HardwareInterface(abc.ABC):
         self._state = Lifecycle.UNCONFIGURED
         self._amplifiers = False
         self._deactivate_reason: str | None = None
+        self._has_brakes = hw.holding_brakes
+        self._brake_times = (hw.brake_release_time, hw.brake_engage_time)  # by "engaged"
+        self._brakes_engaged = True  # spring-applied: engaged until released
+        self._brake_clock = math.inf  # [s] of writes since the last brake command
         self.last_error: str | None = None
         """Message of the latest failure (kept until the next successful configure)."""
         self.error_count = 0
@@ -115,38 +134,55 @@ class HardwareInterface(abc.ABC):
     def _set_amplifiers(self, enabled: bool) -> None:
         """Drive the amplifier-enable line; raise on failure."""
 
+    def _set_brakes(self, engaged: bool) -> None:
+        """Drive the brake-release line (off: brakes engaged); raise on failure.
+
+        Called only when ``hardware.holding_brakes`` is set; a backend without such a line
+        keeps this default, which has nothing to drive.
+        """
+
+    def _toggle_watchdog(self) -> None:
+        """Flip the watchdog output (once per :meth:`write`); raise on failure.
+
+        A backend without a watchdog output keeps this default, which has nothing to drive.
+        """
+
     # -- lifecycle hooks (ros2_control names) ------------------------------------------------
     def on_configure(self) -> None:
         """Open the devices, put out 0 V with the amplifiers disabled, take the first counts."""
         self._open()
         self._amplifiers_to(False)
+        self._brakes_to(True)
         self._write_volts(self._zeros)
         self._read_counts(self._raw)
         self.encoders.start(self._raw)
 
     def on_activate(self) -> None:
-        """0 V first, then enable the amplifiers."""
+        """0 V first, then enable the amplifiers, then release the brakes."""
         self._command[:] = 0.0
         self._write_volts(self._zeros)
         self._amplifiers_to(True)
+        self._brakes_to(False)
 
     def on_deactivate(self) -> None:
-        """0 V, then disable the amplifiers."""
+        """0 V, then disable the amplifiers and engage the brakes."""
         self._command[:] = 0.0
         self._write_volts(self._zeros)
         self._amplifiers_to(False)
+        self._brakes_to(True)
 
     def on_cleanup(self) -> None:
         """Release the devices."""
         self._close()
 
     def on_error(self) -> None:
-        """Best effort to leave the robot safe: 0 V, amplifiers off, devices closed.
+        """Best effort to leave the robot safe: 0 V, amplifiers off, brakes engaged, devices closed.
 
         Every step is tried even if an earlier one failed; the first failure is raised.
         """
         first: BaseException | None = None
-        for step in (lambda: self._write_volts(self._zeros), lambda: self._amplifiers_to(False), self._close):
+        for step in (lambda: self._write_volts(self._zeros), lambda: self._amplifiers_to(False),
+                     lambda: self._brakes_to(True), self._close):
             try:
                 step()
             except Exception as exc:  # keep going: the next step may still make it safe
@@ -164,6 +200,24 @@ class HardwareInterface(abc.ABC):
     def amplifiers_enabled(self) -> bool:
         """Whether the amplifier-enable line was last driven on."""
         return self._amplifiers
+
+    @property
+    def brakes_engaged(self) -> bool:
+        """Whether the brakes were last commanded engaged (always True without holding brakes)."""
+        return self._brakes_engaged
+
+    @property
+    def brakes_settled(self) -> bool:
+        """Whether the last brake command has had its engage or release time (of writes) to act."""
+        return not self._has_brakes or self._brake_clock >= self._brake_times[self._brakes_engaged]
+
+    def engage_brakes(self) -> None:
+        """Engage the brakes now, amplifiers left as they are (end of a category-1 stop).
+
+        Raises:
+            HardwareError: the brake line could not be driven.
+        """
+        self._transition(lambda: self._brakes_to(True), "engage_brakes")
 
     def configure(self) -> None:
         """UNCONFIGURED -> INACTIVE. Raises :class:`HardwareError` (state unchanged) on failure."""
@@ -299,8 +353,10 @@ class HardwareInterface(abc.ABC):
             out[0] = out[1] = out[2] = 0.0
         try:
             self._write_volts(out)
+            self._toggle_watchdog()
         except Exception as exc:
             return self._fail(f"write: {exc}")
+        self._brake_clock += dt
         if problem is not None:
             return self._fail(problem)
         if self._deactivate_reason is not None:
@@ -309,6 +365,8 @@ class HardwareInterface(abc.ABC):
 
     # -- helpers -------------------------------------------------------------------------------
     def _fill_output(self, dt: float) -> str | None:
+        # The clip below is a guard (see the module docstring): on the normal path the
+        # command is already inside [lo, hi] and it changes nothing.
         out, cmd, signs, lo, hi = self._output, self._command, self._dac_signs, self._v_lo, self._v_hi
         if dt > self._watchdog:
             out[0] = out[1] = out[2] = 0.0
@@ -325,6 +383,14 @@ class HardwareInterface(abc.ABC):
     def _amplifiers_to(self, enabled: bool) -> None:
         self._set_amplifiers(enabled)
         self._amplifiers = enabled
+
+    def _brakes_to(self, engaged: bool) -> None:
+        if not self._has_brakes:
+            return
+        if engaged != self._brakes_engaged:
+            self._brake_clock = 0.0
+        self._set_brakes(engaged)
+        self._brakes_engaged = engaged
 
     def _fail(self, message: str) -> Status:
         self.last_error = message

@@ -7,6 +7,13 @@ Like ros2_control's ``mock_components/GenericSystem``, it is a full implementati
 period after each write (sample and hold). With the amplifiers disabled the drives produce
 no force, as on the real robot. ``inject_fault`` makes the card stop answering, for tests of
 what the loop does when a real card fails.
+
+The card's output registers (volts, amplifier enable, brake line, watchdog output) are a
+:class:`~server.io.sim_card.SimCard`: shared memory ``card`` when given (the loop process
+names it, so that its guardian can make the outputs safe if the process dies), else private.
+The plant is driven from those registers. With ``hardware.holding_brakes`` the plant's
+brakes follow the brake line after ``brake_engage_time`` / ``brake_release_time`` of
+simulated time and hold each slider up to ``brake_holding_force``.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import numpy.typing as npt
 
 from server.errors import CommandError
 from server.io.hardware import HardwareInterface, Lifecycle, Status
+from server.io.sim_card import SimCard
 from server.model.params import RobotParams
 from server.model.simulator import VirtualRobot
 
@@ -35,16 +43,29 @@ class SimHardware(HardwareInterface):
         plant: the virtual robot; default: a new one from ``params`` (and ``plant_options``).
         seed: seed of a new plant.
         start: power-up pose of a new plant, slider heights [m] (default: home at rest).
+        card: name of a shared card block to create at the first configure (None: private
+            registers). Created then, not here: by configure the loop process has made sure
+            that no live loop of that name exists (whose block this would replace).
         plant_options: passed to :class:`VirtualRobot` (noise, friction, substeps ...).
     """
 
     def __init__(self, params: RobotParams, *, plant: VirtualRobot | None = None, seed: int = 0,
-                 start: npt.ArrayLike | None = None, **plant_options: Any) -> None:
+                 start: npt.ArrayLike | None = None, card: str | None = None, **plant_options: Any) -> None:
         super().__init__(params)
         self.plant = plant if plant is not None else VirtualRobot(params, seed=seed, **plant_options)
         if start is not None:
             self.plant.reset(start)
+        self._card_name = card
+        self.card = SimCard.private()
+        """The output registers (read them, never write: the guardian and tests only look)."""
+        hw = params.hardware
+        self._brake_force = hw.brake_holding_force if hw.holding_brakes else 0.0
+        self._brake_line = True  # the card's brake register as the plant last saw it
+        self._brake_age = 0.0  # simulated time since the brake register changed [s]
+        self._brake_delays = (hw.brake_release_time, hw.brake_engage_time)  # by "engaged"
         self._applied = np.zeros(3)
+        if self._brake_force > 0.0:
+            self.plant.set_brakes(True, self._brake_force)  # spring-applied: engaged at power-up
         self._fault: Fault = "none"
         self._count_offset = [0, 0, 0]
 
@@ -74,10 +95,12 @@ class SimHardware(HardwareInterface):
 
     # -- primitives ----------------------------------------------------------------------
     def _open(self) -> None:
-        self._applied[:] = 0.0
+        if self._card_name is not None and not self.card.name:
+            self.card = SimCard.create(self._card_name)  # registers safe from the start
+        self.card.make_safe()
 
     def _close(self) -> None:
-        self._applied[:] = 0.0
+        self.card.make_safe()
 
     def _read_counts(self, raw: list[int]) -> None:
         if self._fault == "read":
@@ -86,14 +109,29 @@ class SimHardware(HardwareInterface):
         raw[0], raw[1], raw[2] = int(c[0]) + o[0], int(c[1]) + o[1], int(c[2]) + o[2]
 
     def _write_volts(self, volts: npt.NDArray[np.float64]) -> None:
+        out = self.card.volts
         if self._fault == "write":
-            self._applied[:] = 0.0  # a dead card leaves its outputs at 0 V (power-on reset)
+            out[:] = 0.0  # a dead card leaves its outputs at 0 V (power-on reset)
             raise OSError("simulated DAC card does not answer")
-        self._applied[:] = volts if self.amplifiers_enabled else 0.0
+        out[:] = volts if self.amplifiers_enabled else 0.0
 
     def _set_amplifiers(self, enabled: bool) -> None:
+        card = self.card
+        card.enable = enabled
         if not enabled:
-            self._applied[:] = 0.0
+            card.volts[:] = 0.0
+
+    def _set_brakes(self, engaged: bool) -> None:
+        self.card.brakes_engaged = engaged
+
+    def _toggle_watchdog(self) -> None:
+        self.card.toggle_watchdog()
+
+    def shutdown(self) -> None:
+        """Leave the outputs safe, then release the card block (its name is removed)."""
+        super().shutdown()
+        self.card.make_safe()
+        self.card.close()
 
     # -- per cycle -------------------------------------------------------------------------
     def read(self, t: float, dt: float) -> Status:
@@ -103,7 +141,19 @@ class SimHardware(HardwareInterface):
         step consistent with ``dt`` even after a stall (sample and hold of the last write).
         """
         if dt > 0.0 and self.state in (Lifecycle.INACTIVE, Lifecycle.ACTIVE):
-            if not self.amplifiers_enabled:
-                self._applied[:] = 0.0
-            self.plant.step(self._applied, dt)
+            card = self.card
+            if self._brake_force > 0.0:
+                self._brakes_follow(card.brakes_engaged, dt)
+            applied = self._applied  # a plain float64 3-vector: the plant's fast path
+            applied[:] = card.volts if card.enable else 0.0
+            self.plant.step(applied, dt)
         return super().read(t, dt)
+
+    def _brakes_follow(self, line: bool, dt: float) -> None:
+        """The plant's brakes grip ``brake_engage_time`` after the line says engage, and let go
+        ``brake_release_time`` after it says release (simulated time, in whole periods)."""
+        if line != self._brake_line:
+            self._brake_line, self._brake_age = line, 0.0
+        self._brake_age += dt
+        if self._brake_age >= self._brake_delays[line] and self.plant.brakes_engaged != line:
+            self.plant.set_brakes(line, self._brake_force)

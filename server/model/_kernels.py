@@ -1,6 +1,6 @@
 """Compiled kinematic kernels (numba): the fixed-size hot path of FK, IK and velocities.
 
-Conventions (DESIGN.md): rails at θ_i = 0°, 120°, 240°; R = Rz(yaw)·Ry(pitch)·Rx(roll);
+Conventions (the README's Conventions): rails at θ_i = 0°, 120°, 240°; R = Rz(yaw)·Ry(pitch)·Rx(roll);
 legs are the rows of every (3, 3) array of points. The rod angle q_i (the paper's q2, q7,
 q9) is the rotation of the rod about −t_i from the inward horizontal −e_i, so that a rod
 rising from its slider has q < 0 (−72.5° at the default home, the paper's −2π/5 guess):
@@ -55,7 +55,7 @@ def ik_into(z: float, roll: float, pitch: float, g: float, h: float, l: float,
     """Closed-form inverse kinematics of one pose; False if a rod cannot reach its joint.
 
     Fills pose6 = (x, y, z, roll, pitch, yaw), joints P (3, 3), sliders s and rod angles q.
-    yaw = atan2(sβ·sγ, cγ + cβ) (paper eq. 7), x = h(u_x − v_y)/2, y = −h·u_y (DESIGN.md),
+    yaw = atan2(sβ·sγ, cγ + cβ) (paper eq. 7), x = h(u_x − v_y)/2, y = −h·u_y (the README's Conventions),
     s_i = P_iz − sqrt(l² − (ρ_i − g)²) with ρ_i = e_i·P_i.
     """
     yaw = math.atan2(math.sin(pitch) * math.sin(roll), math.cos(roll) + math.cos(pitch))

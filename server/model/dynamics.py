@@ -3,7 +3,7 @@
     M(s)·s̈ + C(s, ṡ)·ṡ + G(s) + friction(ṡ) = F          (eq. 11, F the slider forces [N])
     K(s, ṡ, s̈)·Φ = F                                         (eq. 12)
 
-Bodies (DESIGN.md, "Dynamics"): three sliders (mass; the drive's reflected rotor inertia
+Bodies (the README's Conventions, "Dynamics"): three sliders (mass; the drive's reflected rotor inertia
 J·(2π/lead)² acts on s̈ only, not on gravity), three rods (planar rotation about their
 revolute axis, which translates with the slider), the platform (full rigid body) with an
 optional payload merged into it, and viscous + Coulomb friction at each slider. Gravity is

@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.signal import butter, sosfiltfilt
 
-from server.errors import Prs3Error
+from server.errors import DynamicsError, Prs3Error
 
 __all__ = ["Estimate", "IllConditionedError", "filtered_states", "relevant_parameters", "weighted_least_squares"]
 
@@ -68,7 +68,7 @@ def filtered_states(t: Array, positions: Array, forces: Array, *, cutoff: float,
     dt = float(np.median(np.diff(t)))
     nyquist = 0.5 / dt
     if not 0.0 < cutoff < nyquist:
-        raise ValueError(f"cutoff must be in (0, {nyquist:g}) Hz for a {dt:g} s sample period, got {cutoff!r}")
+        raise DynamicsError(f"cutoff must be in (0, {nyquist:g}) Hz for a {dt:g} s sample period, got {cutoff!r}")
     sos = butter(order, cutoff / nyquist, output="sos")
     s = sosfiltfilt(sos, positions, axis=0)
     f = sosfiltfilt(sos, forces, axis=0)
@@ -91,7 +91,7 @@ def weighted_least_squares(k: Array, f: Array, joint: npt.NDArray[np.int_], *,
         IllConditionedError: the data cannot separate the parameters (says the number).
     """
     if k.shape[0] != f.shape[0] or k.shape[0] != joint.shape[0]:
-        raise ValueError(f"k, f and joint must have the same rows: {k.shape[0]}, {f.shape[0]}, {joint.shape[0]}")
+        raise DynamicsError(f"k, f and joint must have the same rows: {k.shape[0]}, {f.shape[0]}, {joint.shape[0]}")
     m, p = k.shape
     if m < 3 * p:
         raise IllConditionedError(f"{m} equations for {p} parameters: too few (need at least {3 * p})")

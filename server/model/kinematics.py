@@ -1,4 +1,4 @@
-"""Kinematics of the 3-PRS (paper §2.2–2.3, corrected as in DESIGN.md).
+"""Kinematics of the 3-PRS (paper §2.2–2.3, corrected as in the README's Conventions).
 
 Value types for the position, velocity and acceleration problems, and the functions that
 solve them for a :class:`~server.model.params.Geometry`. Scalars in SI units; arrays are
@@ -23,9 +23,9 @@ __all__ = [
     "FKSolution",
     "IKBatch",
     "IKSolution",
+    "JointSamples",
     "Motion",
     "Pose",
-    "JointSamples",
     "forward_kinematics",
     "inverse_kinematics",
     "inverse_kinematics_batch",
@@ -171,7 +171,7 @@ class Motion:
 
 
 def inverse_kinematics(geometry: Geometry, heave: float, roll: float, pitch: float) -> IKSolution:
-    """Closed-form IK of one pose (DESIGN.md "Kinematic facts").
+    """Closed-form IK of one pose (the README's Conventions, "Kinematics").
 
     Args:
         geometry: robot dimensions.

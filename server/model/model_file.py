@@ -65,7 +65,7 @@ def save_model(path: str | Path, params: RobotParams, base: BaseParameters, valu
     adds scalar entries to the [model] table."""
     values, std = np.asarray(values, dtype=float), np.asarray(std, dtype=float)
     if values.shape != (base.count,) or std.shape != (base.count,):
-        raise ValueError(f"values and std must have {base.count} entries, got {values.shape}, {std.shape}")
+        raise ConfigError(f"values and std must have {base.count} entries, got {values.shape}, {std.shape}")
     g = params.geometry
     doc = {
         "model": {"format": FORMAT, "version": _VERSION, "robot": params.name,
@@ -89,9 +89,13 @@ def load_model(path: str | Path, params: RobotParams, *, base: BaseParameters | 
     """
     file = Path(path)
     try:
-        doc = tomllib.loads(file.read_text())
+        doc = tomllib.loads(file.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"model file not found: {file}") from None
+    except (IsADirectoryError, UnicodeDecodeError):
+        raise ConfigError(f"model file {file} is not a text (UTF-8 TOML) file") from None
+    except OSError as exc:
+        raise ConfigError(f"model file {file} cannot be read: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"model file {file} is not valid TOML: {exc}") from None
     head = doc.get("model")

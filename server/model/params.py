@@ -1,7 +1,7 @@
 """Robot parameters: typed, validated values loaded from a TOML robot file.
 
-The default robot (``default_robot.toml`` beside this module) holds the values of
-DESIGN.md's "Default robot" table. Every value is SI inside; a TOML file may spell an
+The default robot (``default_robot.toml`` beside this module) holds the values of the
+README's "The robot file" section. Every value is SI inside; a TOML file may spell an
 angle as ``<key>_deg`` and a speed as ``<key>_rpm`` instead of the SI key, and the loader
 converts it. Unknown keys are refused, so a typo never passes silently.
 """
@@ -26,7 +26,9 @@ __all__ = [
     "Geometry",
     "Hardware",
     "Inertia",
+    "PERIOD_RANGE",
     "RobotParams",
+    "Safety",
     "Workspace",
     "default_robot_path",
     "load_params",
@@ -39,25 +41,40 @@ Mat3 = tuple[Vec3, Vec3, Vec3]
 Int3 = tuple[int, int, int]
 
 
+# Sane bounds of a lab-scale robot: a value beyond them is a typo or a unit slip (1e300 kg,
+# a watchdog of 30 years), and the numerics of the model or the loop would fail on it later.
+_LAB = "a lab-scale robot"
+_LAB_LENGTH = 5.0
+"""Largest length of a lab-scale robot [m]."""
+_LAB_MASS = (1e-3, 1e3)
+"""Smallest and largest mass of one body of a lab-scale robot [kg]."""
+_LAB_INERTIA = 1e2
+"""Largest principal moment of inertia of one body of a lab-scale robot [kg*m^2]."""
+PERIOD_RANGE = (1e-4, 0.1)
+"""Bounds of a control period [s]: below 0.1 ms every cycle overruns, above 0.1 s no law holds the robot."""
+_TILT = math.pi / 2
+"""Largest |roll|, |pitch| of a workspace range [rad]: beyond 90° the platform faces downwards."""
+
+
 def _f(unit: str, *, gt: float | None = None, ge: float | None = None, le: float | None = None,
-       lt: float | None = None, default: Any = dataclasses.MISSING) -> Any:
-    """A parameter field with its unit and bounds (checked by the loader)."""
-    return field(default=default, metadata={"unit": unit, "gt": gt, "ge": ge, "le": le, "lt": lt})
+       lt: float | None = None, note: str = "", default: Any = dataclasses.MISSING) -> Any:
+    """A parameter field with its unit and bounds (checked by the loader); ``note`` says why."""
+    return field(default=default, metadata={"unit": unit, "gt": gt, "ge": ge, "le": le, "lt": lt, "note": note})
 
 
 @dataclass(frozen=True)
 class Geometry:
-    """Kinematic dimensions (DESIGN.md conventions; the paper's l_b = g·√3, l_m = h·√3)."""
+    """Kinematic dimensions (the README's Conventions, "Frames"; the paper's l_b = g·√3, l_m = h·√3)."""
 
-    base_radius: float = _f("m", gt=0.0)
+    base_radius: float = _f("m", gt=0.0, le=_LAB_LENGTH, note=_LAB)
     """g: radius of the rails about the base z axis [m]."""
-    platform_radius: float = _f("m", gt=0.0)
+    platform_radius: float = _f("m", gt=0.0, le=_LAB_LENGTH, note=_LAB)
     """h: radius of the spherical joints about the platform origin [m]."""
-    rod_length: float = _f("m", gt=0.0)
+    rod_length: float = _f("m", gt=0.0, le=_LAB_LENGTH, note=_LAB)
     """l: distance from a revolute axis to its spherical joint [m]."""
-    stroke: Range = _f("m", ge=0.0)
+    stroke: Range = _f("m", ge=0.0, le=_LAB_LENGTH, note=_LAB)
     """Hard limits of each slider height s_i [m]."""
-    home_heave: float = _f("m", gt=0.0)
+    home_heave: float = _f("m", gt=0.0, le=2 * _LAB_LENGTH, note=_LAB)
     """Heave of the home pose (roll = pitch = 0) [m]."""
 
 
@@ -65,19 +82,19 @@ class Geometry:
 class Inertia:
     """Mass properties of the moving bodies (per leg for sliders and rods)."""
 
-    slider_mass: float = _f("kg", gt=0.0)
-    rod_mass: float = _f("kg", gt=0.0)
+    slider_mass: float = _f("kg", gt=0.0, ge=_LAB_MASS[0], le=_LAB_MASS[1], note=_LAB)
+    rod_mass: float = _f("kg", gt=0.0, ge=_LAB_MASS[0], le=_LAB_MASS[1], note=_LAB)
     rod_com: float = _f("m", ge=0.0)
     """Distance of the rod's centre of mass from its revolute axis, along the rod [m]."""
-    rod_inertia: float = _f("kg*m^2", gt=0.0)
+    rod_inertia: float = _f("kg*m^2", gt=0.0, le=_LAB_INERTIA, note=_LAB)
     """Rod inertia about its COM around an axis parallel to the revolute axis [kg·m²]."""
-    platform_mass: float = _f("kg", gt=0.0)
-    platform_com: Vec3 = _f("m")
+    platform_mass: float = _f("kg", gt=0.0, ge=_LAB_MASS[0], le=_LAB_MASS[1], note=_LAB)
+    platform_com: Vec3 = _f("m", ge=-_LAB_LENGTH, le=_LAB_LENGTH, note=_LAB)
     """Platform centre of mass in the platform frame [m]."""
     platform_inertia: Mat3 = _f("kg*m^2")
     """Platform inertia about its COM in platform axes [kg·m²]."""
-    payload_mass: float = _f("kg", ge=0.0, default=0.0)
-    payload_com: Vec3 = _f("m", default=(0.0, 0.0, 0.0))
+    payload_mass: float = _f("kg", ge=0.0, le=_LAB_MASS[1], note=_LAB, default=0.0)
+    payload_com: Vec3 = _f("m", ge=-_LAB_LENGTH, le=_LAB_LENGTH, note=_LAB, default=(0.0, 0.0, 0.0))
     payload_inertia: Mat3 = _f("kg*m^2", default=((0.0, 0.0, 0.0),) * 3)
 
 
@@ -86,7 +103,7 @@ class Drive:
     """Motor, amplifier, screw, DAC, encoder and friction at each slider."""
 
     screw_lead: float = _f("m/rev", gt=0.0)
-    rotor_inertia: float = _f("kg*m^2", ge=0.0)
+    rotor_inertia: float = _f("kg*m^2", ge=0.0, le=1.0, note=_LAB)
     """Rotor plus screw inertia about the screw axis [kg·m²]."""
     torque_constant: float = _f("N*m/A", gt=0.0)
     amplifier_gain: float = _f("A/V", gt=0.0)
@@ -105,7 +122,7 @@ class Drive:
 
     @property
     def force_per_volt(self) -> float:
-        """Slider force per commanded volt, 2π/lead·K_t·K_amp [N/V] (DESIGN.md, Drive)."""
+        """Slider force per commanded volt, 2π/lead·K_t·K_amp [N/V] (the README's Conventions, "Dynamics")."""
         return 2.0 * math.pi / self.screw_lead * self.torque_constant * self.amplifier_gain
 
     @property
@@ -124,8 +141,8 @@ class Workspace:
     """Limits of the usable workspace, inside the mechanism's own limits."""
 
     heave_range: Range = _f("m")
-    roll_range: Range = _f("rad")
-    pitch_range: Range = _f("rad")
+    roll_range: Range = _f("rad", ge=-_TILT, le=_TILT, note="±90°: beyond, the platform faces downwards")
+    pitch_range: Range = _f("rad", ge=-_TILT, le=_TILT, note="±90°: beyond, the platform faces downwards")
     rod_angle_range: Range = _f("rad")
     """Allowed rod angle q (the paper's q2, q7, q9; −72.5° at home) [rad]."""
     joint_cone: float = _f("rad", gt=0.0, le=math.pi)
@@ -138,7 +155,8 @@ class Workspace:
 class Control:
     """Real-time loop settings."""
 
-    period: float = _f("s", gt=0.0, le=0.1)
+    period: float = _f("s", gt=0.0, ge=PERIOD_RANGE[0], le=PERIOD_RANGE[1],
+                       note="below 0.1 ms every cycle overruns; above 0.1 s no law holds the robot")
 
 
 @dataclass(frozen=True)
@@ -177,8 +195,9 @@ class Hardware:
     """+1 or -1 per slider: sign of counts for upward motion."""
     dac_signs: Int3 = _f("", default=(1, 1, 1))
     """+1 or -1 per slider: sign of the volts that push the slider up."""
-    watchdog: float = _f("s", gt=0.0, default=0.05)
-    """Longest allowed period between two writes; a longer one is an error and 0 V [s]."""
+    watchdog: float = _f("s", gt=0.0, le=1.0, note="a robot left unwatched longer falls", default=0.05)
+    """Longest allowed period between two writes; a longer one is an error and 0 V [s]
+    (in (control.period, 1 s])."""
     homing: Literal["hard_stop", "known_pose"] = _f("", default="hard_stop")
     """How the incremental encoders get their offsets before any controller runs."""
     homing_force: float = _f("N", gt=0.0, default=30.0)
@@ -191,6 +210,44 @@ class Hardware:
     """How long a slider must stand still at its stop [s]."""
     homing_timeout: float = _f("s", gt=0.0, default=60.0)
     """Homing fails if it has not finished after this long [s]."""
+    holding_brakes: bool = _f("", default=False)
+    """The motors have spring-applied holding brakes (engaged without power; simulated on "sim")."""
+    brake_engage_time: float = _f("s", ge=0.0, le=1.0, note="brakes slower than 1 s hold nothing in a stop",
+                                  default=0.02)
+    """Time from the brake line's release signal going off to the brakes holding [s]."""
+    brake_release_time: float = _f("s", ge=0.0, le=1.0, note="brakes slower than 1 s hold nothing in a stop",
+                                   default=0.03)
+    """Time from the brake line's release signal going on to the brakes letting go [s]."""
+    brake_holding_force: float = _f("N", gt=0.0, le=1e5, note=_LAB, default=200.0)
+    """Largest axial force an engaged brake holds a slider against, per slider [N]."""
+    brake_channel: int = _f("", ge=0, default=1)
+    """Digital output (on ``dio_device``/``dio_subdevice``) that releases the brakes when high."""
+    watchdog_channel: int = _f("", ge=0, default=2)
+    """Digital output the loop toggles every period, for a watchdog relay in series with the
+    amplifier enable (README, "Real hardware")."""
+
+
+@dataclass(frozen=True)
+class Safety:
+    """How the loop stops (IEC 60204-1 stop categories) and how a category-1 stop brakes.
+
+    Category 0: the drives lose power at once (0 V, amplifiers off, brakes engaged).
+    Category 1: the drives stay powered while each slider brakes to rest at
+    ``braking_deceleration`` (at most ``max_braking_time``); then the brakes engage and the
+    power goes off. A fault that makes the positions or the output doubtful (encoder jump,
+    hard stroke, card failure, non-finite output) is always category 0.
+    """
+
+    estop_category: int = _f("", ge=0, le=1, note="IEC 60204-1 stop category 0 or 1", default=1)
+    """Stop category of an e-stop (operator, e-stop word, e-stop-severity limit)."""
+    fault_category: int = _f("", ge=0, le=1, note="IEC 60204-1 stop category 0 or 1", default=1)
+    """Stop category of a fault (soft stroke, following error, workspace, law failure ...)."""
+    braking_deceleration: float = _f("m/s^2", gt=0.0, le=1e3, note=_LAB, default=20.0)
+    """Deceleration of each slider's braking reference in a category-1 stop [m/s²]."""
+    max_braking_time: float = _f("s", gt=0.0, le=10.0, note="a stop must end in bounded time", default=0.5)
+    """A category-1 stop powers off after this long even if the robot is not at rest [s]."""
+    rest_speed: float = _f("m/s", gt=0.0, le=0.1, default=0.002)
+    """A slider slower than this (and its braking reference done) is at rest [m/s]."""
 
 
 @dataclass(frozen=True)
@@ -203,7 +260,8 @@ class RobotParams:
     workspace: Workspace
     control: Control
     hardware: Hardware = field(default_factory=Hardware)
-    gravity: float = _f("m/s^2", ge=0.0, default=9.81)
+    safety: Safety = field(default_factory=Safety)
+    gravity: float = _f("m/s^2", ge=0.0, le=100.0, note="ten times the Earth's", default=9.81)
     name: str = "prs3-default"
 
     def to_dict(self) -> dict[str, Any]:
@@ -240,7 +298,7 @@ def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
 
 _SECTIONS = {"geometry": Geometry, "inertia": Inertia, "drive": Drive, "workspace": Workspace,
              "control": Control}
-_OPTIONAL_SECTIONS = {"hardware": Hardware}
+_OPTIONAL_SECTIONS = {"hardware": Hardware, "safety": Safety}
 _ALT_UNITS = {"rad": ("_deg", math.pi / 180.0), "rad/s": ("_rpm", 2.0 * math.pi / 60.0)}
 
 
@@ -261,9 +319,15 @@ def load_params(path: str | Path | None = None) -> RobotParams:
     """
     file = Path(path) if path is not None else default_robot_path()
     try:
-        data = tomllib.loads(file.read_text())
+        data = tomllib.loads(file.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"robot file not found: {file}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"robot file {file} is a directory, not a TOML file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"robot file {file} is not a text (UTF-8 TOML) file") from None
+    except OSError as exc:
+        raise ConfigError(f"robot file {file} cannot be read: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"robot file {file} is not valid TOML: {exc}") from None
     return params_from_dict(data, source=str(file))
@@ -407,7 +471,8 @@ def _bounds(value: Any, key: str, meta: dict[str, Any], source: str) -> None:
                 continue
             ok = {"gt": v > bound, "ge": v >= bound, "lt": v < bound, "le": v <= bound}[op]
             if not ok:
-                raise ConfigError(f"{source}: '{key}' = {v:g} [{unit}] must be {text} {bound:g}")
+                note = f" ({meta['note']})" if meta.get("note") else ""
+                raise ConfigError(f"{source}: '{key}' = {v:g} [{unit}] must be {text} {bound:g}{note}")
 
 
 def _check_inertia(tensor: Mat3, mass: float, key: str, source: str, *, allow_zero: bool) -> None:
@@ -417,6 +482,9 @@ def _check_inertia(tensor: Mat3, mass: float, key: str, source: str, *, allow_ze
     if allow_zero and mass == 0.0 and not inertia.any():
         return
     eig = np.linalg.eigvalsh(inertia)
+    if eig[2] > _LAB_INERTIA:
+        raise ConfigError(f"{source}: '{key}' has a principal moment {eig[2]:g} [kg*m^2], must be <= "
+                          f"{_LAB_INERTIA:g} ({_LAB})")
     if eig[0] <= 0.0:
         raise ConfigError(f"{source}: '{key}' must be positive definite [kg*m^2], smallest eigenvalue {eig[0]:g}")
     if eig[2] > eig[0] + eig[1] * (1 + 1e-9):
@@ -445,6 +513,25 @@ def _check_physics(p: RobotParams, source: str) -> None:
     if not -math.pi / 2 < w.rod_angle_range[0] < w.rod_angle_range[1] < math.pi / 2:
         raise ConfigError(f"{source}: 'workspace.rod_angle_range' [rad] must lie within (-pi/2, pi/2)")
     _check_hardware(p.hardware, source)
+    _check_safety(p, source)
+    if not p.hardware.watchdog > p.control.period:
+        raise ConfigError(f"{source}: 'hardware.watchdog' = {p.hardware.watchdog:g} [s] must be > "
+                          f"control.period = {p.control.period:g} [s]: every period would trip it")
+    _check_home(p, source)
+
+
+def _check_home(p: RobotParams, source: str) -> None:
+    """The home pose (home_heave, 0, 0) lies inside the workspace ranges.
+
+    Whether the mechanism reaches it (stroke, rod angles, joint cones, singularity) is the
+    workspace check's answer, not a file error: test robots with tight limits are legitimate.
+    """
+    w, z = p.workspace, p.geometry.home_heave
+    for key, (lo, hi), value, unit in (("heave_range", w.heave_range, z, "m"), ("roll_range", w.roll_range, 0.0, "rad"),
+                                       ("pitch_range", w.pitch_range, 0.0, "rad")):
+        if not lo <= value <= hi:
+            raise ConfigError(f"{source}: 'workspace.{key}' = [{lo:g}, {hi:g}] [{unit}] must contain the home pose's "
+                              f"{value:g} (geometry.home_heave, roll = pitch = 0)")
 
 
 def _check_hardware(hw: Hardware, source: str) -> None:
@@ -459,3 +546,21 @@ def _check_hardware(hw: Hardware, source: str) -> None:
     if hw.homing_speed_tolerance >= hw.homing_speed:
         raise ConfigError(f"{source}: 'hardware.homing_speed_tolerance' = {hw.homing_speed_tolerance:g} [m/s] "
                           f"must be < hardware.homing_speed = {hw.homing_speed:g} [m/s]")
+
+
+def _check_safety(p: RobotParams, source: str) -> None:
+    """The stop settings fit the drive: a category-1 stop can end in time; the lines differ."""
+    hw, sf, d = p.hardware, p.safety, p.drive
+    v_max = d.max_speed * d.screw_lead / (2.0 * math.pi)
+    t_stop = v_max / sf.braking_deceleration
+    if sf.max_braking_time < t_stop + hw.brake_engage_time:
+        raise ConfigError(f"{source}: 'safety.max_braking_time' = {sf.max_braking_time:g} [s] must be >= "
+                          f"{t_stop + hw.brake_engage_time:g} [s]: braking from the top slider speed {v_max:.4g} m/s "
+                          f"at safety.braking_deceleration = {sf.braking_deceleration:g} m/s^2 takes {t_stop:.4g} s, "
+                          f"then the brakes take hardware.brake_engage_time = {hw.brake_engage_time:g} s")
+    lines = {"enable_channel": hw.enable_channel, "watchdog_channel": hw.watchdog_channel}
+    if hw.holding_brakes:
+        lines["brake_channel"] = hw.brake_channel
+    if len(set(lines.values())) != len(lines):
+        raise ConfigError(f"{source}: 'hardware' digital outputs {lines} must be different channels")
+

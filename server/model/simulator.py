@@ -6,6 +6,11 @@ of the commanded volts). The pose comes from the exact FK at every derivative ev
 so the loop closure holds to the FK tolerance and never drifts (no constraint
 stabilisation needed). Everything — DAC, amplifier, friction, stops, sensors — comes from
 the robot file; the options below switch parts off or add noise. Seeded and deterministic.
+
+Holding brakes (:meth:`VirtualRobot.set_brakes`) act like a friction lock on each slider:
+an engaged brake adds its holding force to the static and the Coulomb friction, so a moving
+slider is braked and a slider at rest stays stuck until the force on it exceeds the static
+friction plus the holding force (the same stick–slip machinery as the friction itself).
 """
 
 from __future__ import annotations
@@ -147,6 +152,9 @@ class VirtualRobot:
         sp[SK.SP_CPM] = drv.counts_per_metre
         sp[SK.SP_ENC_NOISE] = _nonneg(encoder_noise, "encoder_noise", "counts")
         self._sp = sp
+        self._friction = bool(friction)
+        self._fs = fs
+        self._brake_force = 0.0
         self._noisy = bool(sp[SK.SP_NOISE_REL] or sp[SK.SP_NOISE_ABS] or sp[SK.SP_ENC_NOISE])
         self._noise = np.zeros((_NOISE_BLOCK, 9))
         self._noise_row = _NOISE_BLOCK
@@ -308,6 +316,42 @@ class VirtualRobot:
         phi = self._phi_bare.copy()
         phi[:10] += platform_parameters(m, c, i_c)
         self._phi[:] = phi
+        if self._brake_force > 0.0:
+            self._apply_brakes()
+
+    @property
+    def brakes_engaged(self) -> bool:
+        """Whether the holding brakes grip the sliders."""
+        return self._brake_force > 0.0
+
+    def set_brakes(self, engaged: bool, holding_force: float = 0.0) -> None:
+        """Engage the holding brakes with ``holding_force`` per slider [N], or release them.
+
+        Raises:
+            DynamicsError: an engaged brake without a positive finite holding force.
+        """
+        force = _nonneg(holding_force, "holding_force", "N") if engaged else 0.0
+        if engaged and force == 0.0:
+            raise DynamicsError("an engaged brake needs holding_force > 0 [N]")
+        if force == self._brake_force:
+            return
+        self._brake_force = force
+        self._apply_brakes()
+
+    def _apply_brakes(self) -> None:
+        """Friction entries of sp and Φ for the brake state (the kernel reads them each period)."""
+        sp, phi, bare, fb, x = self._sp, self._phi, self._phi_bare, self._brake_force, self._x
+        on, friction = fb > 0.0, self._friction
+        sp[SK.SP_FRICTION] = float(friction or on)
+        sp[SK.SP_FS] = (self._fs if friction or not on else 0.0) + fb
+        for i in range(3):
+            fv, fc = D.DRV0 + 3 * i + 1, D.DRV0 + 3 * i + 2
+            phi[fv] = 0.0 if on and not friction else bare[fv]
+            phi[fc] = (0.0 if on and not friction else bare[fc]) + fb
+            if not friction:  # frictionless between brakings: every slider slips
+                x[SK.X_STUCK + i] = 0.0
+                v = x[SK.X_SD + i]
+                x[SK.X_DIR + i] = 1.0 if v > 0.0 else -1.0 if v < 0.0 else 0.0
 
     def set_disturbance(self, forces: npt.ArrayLike) -> None:
         """Constant external force on each slider [N] (added to the drives) until changed."""

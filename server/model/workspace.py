@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from server.errors import ConfigError
 from server.model import _kernels as K
 from server.model.params import RobotParams
 
@@ -206,7 +207,7 @@ def workspace_map(params: RobotParams, heave: float, *, roll_range: tuple[float,
     singularities), which shows how much room the configured ranges leave.
     """
     if steps < 2:
-        raise ValueError(f"steps must be >= 2, got {steps}")
+        raise ConfigError(f"steps must be >= 2, got {steps}")
     w = params.workspace
     rr = roll_range or (1.5 * w.roll_range[0], 1.5 * w.roll_range[1])
     pr = pitch_range or (1.5 * w.pitch_range[0], 1.5 * w.pitch_range[1])

@@ -64,3 +64,20 @@ def test_loop_benchmark_rounds_take_turns_and_report_every_figure(robot):
     assert r["recorded_samples"] >= 1900 and r["recorded_lost"] == 0 and r["snapshot_reads"] > 0
     assert r["numba_compiled_in_loop"] == 0 and r["rss_max_mb"] >= r["rss_start_mb"] > 0
     assert "2 rounds taking turns" in loop.report(r)
+
+
+def test_abuse_benchmark_runs_every_pattern_and_the_estop_latches_under_each(robot):
+    """bench abuse, half a second per pattern: every pattern ran (and sent something where it sends), the loop
+    never faulted, no record was lost, and the e-stop latched within 3 periods under each."""
+    from server.bench import abuse
+
+    r = abuse.run(robot, seconds=0.5, rounds=1)
+    assert set(r["patterns"]) == set(abuse.PATTERNS)
+    for name, p in r["patterns"].items():
+        assert p["cycles"] > 300, name
+        assert p["fault_records"] == 0 and p["lost_records"] == 0, (name, p)
+        assert 0 <= p["estop_latency_periods"] <= 3, (name, p)
+        if name not in ("quiet", "plans"):
+            assert p["sent"] > 0, (name, p)
+    assert r["patterns"]["gains"]["refused"] == r["patterns"]["gains"]["sent"]  # kp = 1e8 is never accepted
+    assert "e-stop" in abuse.report(r)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -31,7 +32,7 @@ def test_help_lists_the_commands(capsys):
 
 
 def test_config_json_has_design_keys(capsys):
-    """prs3 config --json prints the resolved parameters with DESIGN.md's key names, SI units."""
+    """prs3 config --json prints the resolved parameters with the robot file's key names, SI units."""
     code, out, _ = _run(capsys, "config", "--json")
     data = json.loads(out)
     assert code == 0
@@ -122,3 +123,51 @@ def test_console_script_runs():
     exe = shutil.which("prs3", path=f"{sys.prefix}/bin") or shutil.which("prs3")
     out = subprocess.run([exe, "ik", "--heave", "0.45", "--json"], capture_output=True, text=True, check=True)
     assert json.loads(out.stdout)["reachable"] is True
+
+
+@pytest.mark.parametrize(("argv", "pattern"), [
+    (["bench", "kinematics", "--seconds", "1"],
+     r"--seconds applies to the abuse, control, loop, sim benchmarks, not 'kinematics'"),
+    (["bench", "loop", "--seconds", "0"], r"--seconds = 0 \[s\] must be in \[0.5, 3600\]"),
+    (["bench", "sim", "--seconds", "nan"], r"--seconds = nan \[s\] must be finite"),
+    (["bench", "loop", "--seconds", "1", "--rounds", "10"], r"--seconds / --rounds = 0.1 \[s\] must be >= 0.5"),
+    (["identify", "--out", "{tmp}/missing/model.toml"],
+     r"--out .*/missing/model.toml: directory .*/missing does not exist"),
+    (["identify", "--out", "/proc/model.toml"], r"--out /proc/model.toml: cannot write into /proc"),
+    (["identify", "--out", "{tmp}"], r"--out .* is a directory, not a file"),
+    (["identify", "--periods", "0"], r"--periods = 0 must be an integer in \[1, 200\]"),
+    (["identify", "--seed", "-1"], r"--seed = -1 must be an integer in \[0, 4294967295\]"),
+    (["experiment", "tracking", "--out", "/proc/x"], r"--out /proc/x: cannot create the directory"),
+    (["experiment", "tracking", "--controllers", ","], r"--controllers ',' names no controller"),
+    (["experiment", "tracking", "--controllers", "pid,nope"], r"--controllers: unknown nope \(valid: pd-g, "),
+    (["experiment", "tracking", "--duration", "-1"], r"--duration = -1 \[s\] must be in \(0, 300\]"),
+    (["experiment", "tracking", "--period", "1e-6"], r"--period = 1e-06 \[s\] must be in \[0.0001, 0.1\]"),
+    (["experiment", "tracking", "--period", "1e-300"], r"--period = 1e-300 \[s\] must be in \[0.0001, 0.1\]"),
+    (["experiment", "sweep", "--period", "1e-9"], r"--period = 1e-09 \[s\] must be in \[0.0001, 0.1\]"),
+    (["experiment", "sweep", "--points", "0"], r"--points = 0 must be an integer in \[1, 50\]"),
+    (["experiment", "point-to-point", "--seed", "-1"], r"--seed = -1 must be an integer"),
+    (["workspace", "--steps", "20000"], r"--steps = 20000 must be an integer in \[2, 1001\]"),
+    (["workspace", "--span", "nan"], r"--span = nan \[deg\] must be finite, in \(0, 90\]"),
+    (["workspace", "--heave", "nan"], r"--heave = nan \[m\] must be finite, in \[0, 10\]"),
+    (["config", "--robot", "{tmp}/binary.toml"], r"robot file .*binary.toml is not a text \(UTF-8 TOML\) file"),
+    (["config", "--robot", "{tmp}"], r"robot file .* is a directory, not a TOML file"),
+    (["workspace", "--robot", "{tmp}"], r"robot file .* is a directory"),
+])
+def test_bad_argument_is_one_line_and_nonzero_before_any_work(capsys, tmp_path, argv, pattern):
+    """Each bad argument or file gives a one-line error naming the flag, unit and bound, exit 2, no traceback."""
+    (tmp_path / "binary.toml").write_bytes(bytes(range(256)) * 8)
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    if argv[0] == "experiment" and "--out" not in argv:
+        argv += ["--out", str(tmp_path / "out")]
+    code, out, err = _run(capsys, *argv)
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert re.search(pattern, err), err
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_argument_with_json_prints_an_error_object(capsys):
+    """With --json a bad argument also prints {"error", "reason": "argument"} on stdout."""
+    code, out, err = _run(capsys, "workspace", "--steps", "20000", "--json")
+    assert code == 2 and json.loads(out) == {"error": "--steps = 20000 must be an integer in [2, 1001]",
+                                             "reason": "argument"}

@@ -21,6 +21,7 @@ from server.experiments import (POINT_TO_POINT_LAWS, POINT_TO_POINT_ON_TRACKING,
                                 Conditions, bandwidth, choose_gains, prepare, run_point_to_point, run_sweep,
                                 run_tracking, write_outputs)
 from server.experiments.references import sweep_frequencies
+from server.runs import COLUMNS, read_run
 
 PAPER_PADEN_RMS = 0.0008  # m, Table 6 (0.80, 0.99, 0.75 mm; the issue's bound: 0.8 mm)
 
@@ -43,8 +44,8 @@ def test_point_to_point_writes_table5_logs_and_figures(setup10, tmp_path):
     assert [r.name for r in result.rows] == list(POINT_TO_POINT_LAWS) and result.kind == "table5"
     files = write_outputs(result, tmp_path)
     for name in POINT_TO_POINT_LAWS:
-        table = pq.read_table(tmp_path / "logs" / f"{name}.parquet").to_pydict()
-        e = np.column_stack([np.array(table[f"q{j}"]) - np.array(table[f"q_ref{j}"]) for j in (1, 2, 3)])
+        run = read_run(tmp_path / "logs" / f"{name}.parquet")
+        e = run["sliders"] - run["slider_ref"]
         row = result.row(name).errors
         assert np.allclose(np.sqrt((e ** 2).sum(axis=0)), row.rms) and np.allclose(e.sum(axis=0), row.sum_error)
         assert len(e) == round(3.5 / 0.01)  # 0.5 s at home, then two holds of 1.5 s
@@ -77,11 +78,16 @@ def test_paden_tracking_error_within_the_papers_at_10ms(tracking10):
 
 
 def test_tracking_figures_show_the_papers_pair(tracking10, tmp_path):
-    """tracking writes Figs. 7 and 9 and one Parquet log per law with every RunLog column."""
+    """tracking writes Figs. 7 and 9 and one run file per law with every column of the run schema."""
     files = write_outputs(tracking10, tmp_path)
     assert {p.split("/")[-1] for p in files["figures"]} == {"fig9_joints.png", "fig7_task_space.png", "errors.png"}
     cols = pq.read_schema(tmp_path / "logs" / "paden-panja.parquet").names
-    assert cols == list(tracking10.logs["paden-panja"].columns())
+    assert cols == [c.name for c in COLUMNS]
+    run = read_run(tmp_path / "logs" / "paden-panja.parquet")
+    log = tracking10.logs["paden-panja"]
+    assert run.metadata.producer == "experiment" and run.metadata.controller == "paden-panja"
+    assert run.metadata.period == 0.01 and run.metadata.gains and run.summary.samples == len(log.t)
+    assert np.array_equal(run["sliders"], log.sliders) and np.array_equal(run["pose_ref"], tracking10.task_reference["paden-panja"])
     assert len(files["logs"]) == len(tracking10.rows)
 
 

@@ -1,4 +1,4 @@
-"""Dynamic parameter identification on the virtual robot (server.model.identification)."""
+"""Dynamic parameter identification on the virtual robot (server.experiments.identification, server.model.identification)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import tomli_w
 from server.errors import ConfigError
 from server.model import Robot, load_robot
 from server.model.estimation import IllConditionedError
-from server.model.identification import identify, measured_rows
+from server.experiments.identification import identify
+from server.model.identification import measured_rows
 from server.model.model_file import load_model
 
 ROBOT = load_robot()

@@ -8,6 +8,7 @@ import pytest
 from server.errors import HardwareError
 from server.io import ComediHardware, Lifecycle, Status
 from server.io import _libcomedi as C
+from server.io.comedi import make_safe
 from server.model.params import load_params
 from tests.hardware_fakes import FakeComedi, FakeSubdevice, counter_card, dio_card, pci1720
 
@@ -27,7 +28,7 @@ def configured(**kw):
 
 
 def test_configure_call_sequence_is_exact():
-    """configure opens, checks driver/subdevices/range/resolution, then disables, writes 0 V, reads."""
+    """configure opens, checks driver/subdevices/range/resolution, then disables, brakes, writes 0 V, reads."""
     hw, lib = configured()
     expected = [("comedi_open", AO.encode()), ("comedi_open", CNT.encode()), ("comedi_open", DIO.encode()),
                 ("comedi_get_driver_name", AO),
@@ -38,7 +39,9 @@ def test_configure_call_sequence_is_exact():
     expected += [("comedi_get_n_subdevices", CNT), ("comedi_get_subdevice_type", CNT, 0), ("comedi_get_n_channels", CNT, 0)]
     expected += [("comedi_get_maxdata", CNT, 0, ch) for ch in range(3)]
     expected += [("comedi_get_n_subdevices", DIO), ("comedi_get_subdevice_type", DIO, 0), ("comedi_get_n_channels", DIO, 0),
-                 ("comedi_dio_config", DIO, 0, 0, C.COMEDI_OUTPUT), ("comedi_dio_write", DIO, 0, 0, 0)]
+                 ("comedi_dio_config", DIO, 0, 0, C.COMEDI_OUTPUT), ("comedi_dio_config", DIO, 0, 1, C.COMEDI_OUTPUT),
+                 ("comedi_dio_config", DIO, 0, 2, C.COMEDI_OUTPUT),
+                 ("comedi_dio_write", DIO, 0, 0, 0), ("comedi_dio_write", DIO, 0, 1, 0)]
     expected += [("comedi_data_write", AO, 0, ch, 3, C.AREF_GROUND, 2048) for ch in range(3)]
     expected += [("comedi_data_read", CNT, 0, ch, 0, C.AREF_GROUND) for ch in range(3)]
     assert lib.calls == expected
@@ -46,15 +49,17 @@ def test_configure_call_sequence_is_exact():
 
 
 def test_activate_writes_zero_then_enables_and_deactivate_reverses():
-    """activate: 0 V on every channel, then the enable line high; deactivate: 0 V, then low."""
+    """activate: 0 V, enable high, brakes released; deactivate: 0 V, enable low, brakes engaged."""
     hw, lib = configured()
     mark = len(lib.calls)
     hw.activate()
     zeros = [("comedi_data_write", AO, 0, ch, 3, 0, 2048) for ch in range(3)]
-    assert lib.since(mark) == zeros + [("comedi_dio_write", DIO, 0, 0, 1)]
+    assert lib.since(mark) == zeros + [("comedi_dio_write", DIO, 0, 0, 1), ("comedi_dio_write", DIO, 0, 1, 1)]
+    assert not hw.brakes_engaged
     mark = len(lib.calls)
     hw.deactivate()
-    assert lib.since(mark) == zeros + [("comedi_dio_write", DIO, 0, 0, 0)]
+    assert lib.since(mark) == zeros + [("comedi_dio_write", DIO, 0, 0, 0), ("comedi_dio_write", DIO, 0, 1, 0)]
+    assert hw.brakes_engaged
 
 
 def test_active_low_enable_line_is_inverted():
@@ -62,7 +67,7 @@ def test_active_low_enable_line_is_inverted():
     hw, lib = configured(hardware={"enable_active_low": True, "enable_channel": 5})
     assert ("comedi_dio_write", DIO, 0, 5, 1) in lib.calls
     hw.activate()
-    assert lib.calls[-1] == ("comedi_dio_write", DIO, 0, 5, 0)
+    assert lib.calls[-2] == ("comedi_dio_write", DIO, 0, 5, 0)
 
 
 @pytest.mark.parametrize(("volts", "codes"), [
@@ -72,13 +77,15 @@ def test_active_low_enable_line_is_inverted():
     ((0.004, -0.003, 20.0), (2049, 2047, 4095)),
 ])
 def test_write_puts_the_expected_raw_codes(volts, codes):
-    """Raw D/A codes are round((V − lo)·2^12/(hi − lo)), clipped to [0, 4095], on the mapped channels."""
+    """Raw D/A codes are round((V − lo)·2^12/(hi − lo)), clipped to [0, 4095], on the mapped channels,
+    then the watchdog output toggles."""
     hw, lib = configured(hardware={"ao_channels": [3, 1, 0]})
     hw.activate()
     hw.set_command(np.array(volts))
     mark = len(lib.calls)
     assert hw.write(0.0, 0.001) is Status.OK
-    assert lib.since(mark) == [("comedi_data_write", AO, 0, ch, 3, 0, code) for ch, code in zip((3, 1, 0), codes)]
+    assert lib.since(mark) == ([("comedi_data_write", AO, 0, ch, 3, 0, code) for ch, code in zip((3, 1, 0), codes)]
+                               + [("comedi_dio_write", DIO, 0, 2, 1)])
 
 
 def test_dac_signs_flip_the_code_around_zero():
@@ -88,7 +95,7 @@ def test_dac_signs_flip_the_code_around_zero():
     hw.set_command([1.0, 1.0, 1.0])
     mark = len(lib.calls)
     hw.write(0.0, 0.001)
-    assert [c[-1] for c in lib.since(mark)] == [2253, 1843, 2253]
+    assert [c[-1] for c in lib.since(mark) if c[0] == "comedi_data_write"] == [2253, 1843, 2253]
 
 
 def test_read_converts_raw_counts_with_wrap_and_signs():
@@ -117,13 +124,13 @@ def test_card_that_stops_answering_gives_error_status_not_exception():
 
 
 def test_handle_error_writes_zero_disables_and_closes_everything():
-    """on_error: 0 V on every channel, amplifiers off, every device closed."""
+    """on_error: 0 V on every channel, amplifiers off, brakes engaged, every device closed."""
     hw, lib = configured()
     hw.activate()
     mark = len(lib.calls)
     assert hw.handle_error() is Lifecycle.UNCONFIGURED
     assert lib.since(mark) == ([("comedi_data_write", AO, 0, ch, 3, 0, 2048) for ch in range(3)]
-                               + [("comedi_dio_write", DIO, 0, 0, 0)]
+                               + [("comedi_dio_write", DIO, 0, 0, 0), ("comedi_dio_write", DIO, 0, 1, 0)]
                                + [("comedi_close", p) for p in (AO, CNT, DIO)])
 
 
@@ -184,3 +191,67 @@ def test_missing_library_is_a_clear_error_at_configure():
 def test_fake_provides_every_bound_function():
     """The fake offers every comedilib function the backend binds (the test covers the real API)."""
     assert all(callable(getattr(FakeComedi({}), fn, None)) for fn in C.FUNCTIONS)
+
+
+def test_watchdog_output_toggles_on_every_write_in_any_state():
+    """Each write flips the watchdog line (1, 0, 1, ...) after the D/A writes, enabled or not."""
+    hw, lib = configured(hardware={"watchdog_channel": 7})
+    bits = []
+    for k in range(4):
+        if k == 2:
+            hw.activate()
+        mark = len(lib.calls)
+        assert hw.write(0.0, 0.001) is Status.OK
+        calls = lib.since(mark)
+        assert calls[-1][:4] == ("comedi_dio_write", DIO, 0, 7) and len(calls) == 4
+        bits.append(calls[-1][4])
+    assert bits == [1, 0, 1, 0]
+
+
+def test_engage_brakes_drops_the_release_line_with_the_amplifiers_still_on():
+    """engage_brakes: only the brake line goes low; settled after brake_engage_time of writes."""
+    hw, lib = configured(hardware={"brake_engage_time": 0.0025})
+    hw.activate()
+    mark = len(lib.calls)
+    hw.engage_brakes()
+    assert lib.since(mark) == [("comedi_dio_write", DIO, 0, 1, 0)]
+    assert hw.amplifiers_enabled and hw.brakes_engaged and not hw.brakes_settled
+    hw.write(0.0, 0.001)
+    hw.write(0.001, 0.001)
+    assert not hw.brakes_settled
+    hw.write(0.002, 0.001)
+    assert hw.brakes_settled
+
+
+def test_robot_without_brakes_never_drives_a_brake_line():
+    """holding_brakes = false: no brake channel configured or written, brakes count as settled."""
+    hw, lib = configured(hardware={"holding_brakes": False})
+    hw.activate()
+    hw.deactivate()
+    assert not any(c[0].startswith("comedi_dio") and c[3] == 1 for c in lib.calls)
+    assert hw.brakes_settled
+
+
+def test_make_safe_opens_the_cards_and_writes_zero_volts_enable_off_brakes_on():
+    """make_safe (the guardian's call): exact sequence, 0 V codes, enable and brake lines low, closed."""
+    params = load_params().replace(hardware={"backend": "comedi", "ao_channels": [3, 1, 0]})
+    lib = FakeComedi({AO: pci1720(), CNT: counter_card(), DIO: dio_card()})
+    make_safe(params, lib=lib)
+    expected = [("comedi_open", AO.encode())]
+    for ch in (3, 1, 0):
+        expected += [("comedi_find_range", AO, 0, ch, C.UNIT_VOLT, -10.0, 10.0), ("comedi_get_maxdata", AO, 0, ch),
+                     ("comedi_data_write", AO, 0, ch, 3, C.AREF_GROUND, 2048)]
+    expected += [("comedi_open", DIO.encode()), ("comedi_dio_write", DIO, 0, 0, 0), ("comedi_dio_write", DIO, 0, 1, 0),
+                 ("comedi_close", AO), ("comedi_close", DIO)]
+    assert lib.calls == expected
+
+
+def test_make_safe_tries_every_line_even_if_the_dac_fails():
+    """A D/A card that fails still gets the enable line dropped; the error names what failed."""
+    params = load_params().replace(hardware={"backend": "comedi", "enable_active_low": True})
+    lib = FakeComedi({AO: pci1720(), CNT: counter_card(), DIO: dio_card()})
+    lib.fail.add("comedi_data_write")
+    with pytest.raises(HardwareError, match=r"0 V on /dev/comedi0 subdevice 0 channel 0"):
+        make_safe(params, lib=lib)
+    assert ("comedi_dio_write", DIO, 0, 0, 1) in lib.calls  # active low: high is off
+

@@ -167,7 +167,9 @@ def test_cli_lists_an_external_controller_with_its_gains(capsys):
     row = next(r for r in rows if r["name"] == "pd-ff")
     mass = next(g for g in row["gains"] if g["name"] == "mass")
     assert mass == {"name": "mass", "unit": "kg", "default": 15.0, "lower": 0.0, "upper": 1000.0,
-                    "positive": False, "symbol": "", "description": "effective mass per slider"}
+                    "positive": False, "symbol": "", "description": "effective mass per slider",
+                    "stable_upper": None}  # a plug-in's closed loop is not modelled: no stability bound
+    assert row["stability"] is None
     assert [r["name"] for r in rows][:9][-1] == "inverse-dynamics-integral"
     assert main(["controllers"]) == 0
     assert "kp        [N/m]" in capsys.readouterr().out

@@ -149,20 +149,25 @@ def test_deactivate_request_is_reported_by_write(rig):
 
 
 def test_robot_files_without_hardware_section_load_with_defaults():
-    """[hardware] is optional: the shipped robot runs the sim backend with Hardware() defaults."""
-    p = load_params()
-    assert p.hardware == Hardware() and p.hardware.backend == "sim"
+    """[hardware] is optional: without it the sim backend and Hardware() defaults (no brakes)."""
+    raw = tomllib.loads(default_robot_path().read_text())
+    del raw["hardware"]
+    p = params_from_dict(raw)
+    assert p.hardware == Hardware() and p.hardware.backend == "sim" and not p.hardware.holding_brakes
+    shipped = load_params().hardware
+    assert shipped.backend == "sim" and shipped.holding_brakes and shipped.brake_holding_force == 200.0
 
 
 def test_commented_hardware_example_in_default_robot_is_valid():
-    """The commented [hardware] block of default_robot.toml loads when uncommented."""
+    """The commented lines of default_robot.toml's [hardware] section load when uncommented."""
     text = default_robot_path().read_text()
-    block = text[text.index("\n# [hardware]\n"):]
-    lines = [ln[2:] for ln in block.splitlines() if ln.startswith("# ")]
+    block = text[text.index("\n[hardware]\n"):]
+    lines = [ln[2:] if ln.startswith("# ") and " = " in ln else ln for ln in block.splitlines()]
     raw = tomllib.loads(text)
     raw["hardware"] = tomllib.loads("\n".join(lines))["hardware"]
     hw = params_from_dict(raw).hardware
     assert hw.backend == "comedi" and hw.device == "/dev/comedi0" and hw.ao_channels == (0, 1, 2)
+    assert hw.holding_brakes and (hw.enable_channel, hw.brake_channel, hw.watchdog_channel) == (0, 1, 2)
 
 
 @pytest.mark.parametrize(("key", "value", "pattern"), [

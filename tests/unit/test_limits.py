@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from server.control.safety.limits import LIMITS, LimitChecker, Limits
+from server.errors import ConfigError
 from server.model.params import load_params
 
 P = load_params()
@@ -16,9 +17,11 @@ MID = np.array([0.19, 0.19, 0.19])
 ZERO = np.zeros(3)
 
 
-def check(checker=None, *, dt=0.001, sliders=MID, speeds=ZERO, volts=ZERO, step=0, **kw):
+def check(checker=None, *, dt=0.001, sliders=MID, speeds=ZERO, volts=ZERO, step=0, saturated=None, **kw):
     checker = checker or LimitChecker(LIM)
-    return checker.check(dt, np.asarray(sliders, float), np.asarray(speeds, float), np.asarray(volts, float), step, **kw)
+    flags = None if saturated is None else np.asarray(saturated, dtype=bool)
+    return checker.check(dt, np.asarray(sliders, float), np.asarray(speeds, float), np.asarray(volts, float), step,
+                         saturated=flags, **kw)
 
 
 def test_limits_follow_from_the_robot():
@@ -75,15 +78,15 @@ def test_workspace_trips_after_being_reached_and_names_the_reason():
 
 
 def test_saturation_trips_only_after_the_time_bound():
-    """Output held at the voltage limit faults after max_saturation_time, not before; a break resets it."""
+    """A law saturated (its flags) faults after max_saturation_time, not before; a break resets it."""
     c = LimitChecker(LIM)
-    sat = [10.0, 0.0, 0.0]
+    sat = [True, False, False]
     for _ in range(499):
-        assert check(c, volts=sat) is None
-    assert check(c, volts=[0.0, 0.0, 0.0]) is None
+        assert check(c, volts=[10.0, 0.0, 0.0], saturated=sat) is None
+    assert check(c, saturated=[False, False, False]) is None
     for _ in range(490):
-        assert check(c, volts=sat) is None
-    v = next(v for v in (check(c, volts=sat) for _ in range(20)) if v is not None)
+        assert check(c, volts=[10.0, 0.0, 0.0], saturated=sat) is None
+    v = next(v for v in (check(c, volts=[10.0, 0.0, 0.0], saturated=sat) for _ in range(20)) if v is not None)
     assert v.limit == "saturation_time" and v.axis == 0 and v.value > 0.5 and v.bound == 0.5
 
 
@@ -106,3 +109,26 @@ def test_estop_on_overrides_severity():
     assert check(LimitChecker(lim), step=10**6).severity == "estop"
     with pytest.raises(ValueError, match="unknown limits"):
         Limits.from_params(P, estop_on=frozenset({"speed"}))
+
+
+def test_saturation_time_reads_the_law_flags_not_the_volts():
+    """Volts at the range end without the law's flag never trip saturation_time; the flag alone does."""
+    c = LimitChecker(LIM)
+    for _ in range(1000):
+        assert check(c, volts=[10.0, -10.0, 10.0]) is None
+    c = LimitChecker(LIM)
+    v = next(v for v in (check(c, saturated=[False, False, True]) for _ in range(600)) if v is not None)
+    assert v.limit == "saturation_time" and v.axis == 2
+
+
+def test_soft_margin_must_cover_the_category_1_braking_distance():
+    """Soft-stroke margin >= one period + v^2/2a at the speed limit (0.33 + 2.78 mm <= 5 mm by default);
+    a weaker braking deceleration is refused with the deceleration that would do."""
+    v = LIM.max_slider_speed
+    reach = v * P.control.period + v * v / (2 * P.safety.braking_deceleration)
+    assert reach == pytest.approx(3.11e-3, abs=1e-5) and reach <= 0.005
+    weak = P.replace(safety={"braking_deceleration": 10.0})
+    with pytest.raises(ConfigError, match=r"stroke_margin = 0.005 m is shorter than the braking distance 0.005889 m.*"
+                                        r"\(>= 11.9 m/s\^2\)"):
+        Limits.from_params(weak)
+    assert Limits.from_params(weak.replace(safety={"fault_category": 0})).soft_stroke == LIM.soft_stroke

@@ -9,8 +9,7 @@ import os
 import numpy as np
 import pytest
 
-from server.control import commands as C
-from server.control.link.client import _unchecked
+from server.control.link import commands as C
 from server.control.link.options import LoopOptions
 from server.control.runtime.loop import ControlLoop
 from server.control.trajectories.sources import SliderGoal, SliderMove
@@ -92,7 +91,7 @@ def test_trajectory_far_from_the_reference_is_rejected(at_home):
 def test_nan_gain_is_rejected_with_gain_unit_and_bound(at_home):
     """A NaN gain reaching the loop is rejected with the InvalidGain message; the gains stay."""
     before = at_home.cycle.controller.gains["kp"].copy()
-    reply = at_home.submit(_unchecked(C.SetGains, gains=(("kp", (math.nan,) * 3),), id=7))
+    reply = at_home.submit(C.SetGains(gains=(("kp", (math.nan,) * 3),), id=7))
     assert not reply.accepted and "'kp' [N/m]" in reply.reason and "finite" in reply.reason
     reply = at_home.submit(C.SetGains.of({"kp": -5.0}))
     assert not reply.accepted and "must be > 0 and <= 1e+08" in reply.reason
@@ -137,14 +136,18 @@ def _into(state: S) -> ControlLoop:
 
 @pytest.mark.parametrize("state", [S.IDLE, S.HOMING, S.READY, S.RUNNING, S.PARKING, S.FAULT, S.ESTOP])
 def test_estop_from_every_state_latches_zero_volts_until_reset(state):
-    """E-stop from any state: 0 V and amplifiers off at once, latched through cycles, reset -> idle."""
+    """E-stop from any state: latched at once; 0 V and amplifiers off at once, or (category 1, from
+    ready, running, parking) after braking to rest; latched through cycles, reset -> idle."""
     loop = _into(S.IDLE if state is S.ESTOP else state)
     assert loop.supervisor.state is (S.IDLE if state is S.ESTOP else state)
+    braking = state in (S.READY, S.RUNNING, S.PARKING)  # the default robot stops in category 1
     ok(loop.submit(C.EStop()))
     if state is S.ESTOP:
         ok(loop.submit(C.EStop(cause="again")))
-    assert loop.supervisor.state is S.ESTOP and not loop.hw.amplifiers_enabled
-    loop.run_for(50)
+    assert loop.supervisor.state is S.ESTOP and loop.hw.amplifiers_enabled is braking
+    assert loop.supervisor.braking is braking
+    loop.run_for(100)
+    assert not loop.hw.amplifiers_enabled
     assert loop.supervisor.state is S.ESTOP and np.all(loop.hw.output == 0.0)
     assert not loop.submit(C.Enable()).accepted
     ok(loop.submit(C.Reset()))
@@ -192,7 +195,9 @@ def test_law_raising_faults_without_crashing():
     loop.cycle.controller.compute = broken
     loop.run_for(5)
     assert loop.supervisor.state is S.FAULT and "plug-in bug" in loop.supervisor.events[-1].message
-    assert np.all(loop.hw.output == 0.0)
+    assert loop.supervisor.braking and loop._braking.fallback  # category 1: the fallback law brakes
+    loop.run_for(200)
+    assert not loop.supervisor.braking and np.all(loop.hw.output == 0.0) and not loop.hw.amplifiers_enabled
 
 
 @pytest.mark.parametrize("kind", ["read", "write"])
@@ -309,8 +314,8 @@ def test_commands_leave_no_reference_cycles_with_the_collector_off():
             ok(send(C.RunTrajectory(trajectory=PlannedTrajectory(sine, "sine"), description="sine")))
             _settle(loop)
             assert send(StatusQuery()).accepted
-            assert not send(_unchecked(C.SetGains, gains=(("kp", (math.nan,) * 3),))).accepted
-            ok(send(_unchecked(C.SetGains, gains=(("kp", (20000.0,) * 3),))))
+            assert not send(C.SetGains(gains=(("kp", (math.nan,) * 3),))).accepted
+            ok(send(C.SetGains(gains=(("kp", (20000.0,) * 3),))))
             assert not send(C.RunTrajectory(trajectory=PlannedTrajectory(off, "off"))).accepted
             assert not send(C.RunTrajectory(trajectory=PointToPoint((0.45, 0.0, 0.0), (0.6, 0.0, 0.0), 1.0))).accepted
             ok(send(C.SelectController(name="paden-panja")))
@@ -320,7 +325,7 @@ def test_commands_leave_no_reference_cycles_with_the_collector_off():
             ok(send(C.RunTrajectory(trajectory=SliderGoal(HOME, 0.3, 0.1, 0.5))))
             _settle(loop)
             ok(send(C.EStop()))
-            loop.run_for(5)
+            loop.run_for(100)  # category 1: braked to rest, brakes on, power off
             ok(send(C.Reset()))
             ok(send(C.Enable()))
             ok(send(C.RunTrajectory(trajectory=SliderGoal(HOME, 0.3, 0.1, 0.5))))
@@ -370,56 +375,6 @@ def test_injected_encoder_jump_faults_in_the_same_period():
     assert "_read_counts" not in vars(loop.hw)
 
 
-def test_a_front_end_that_never_reads_its_answers_cannot_block_the_drain():
-    """Thousands of commands whose answers are never read: the drain (in the loop's cycle) never
-    waits on the full socket; it drops that connection, and another front end is still served."""
-    import threading
-    from multiprocessing.connection import Client
-
-    from server.control.link.channel import CommandClient, CommandServer, socket_path
-
-    name = f"prs3_test_flood_{os.getpid()}"
-    server = CommandServer(name)
-    try:
-        flood = Client(str(socket_path(name)), family="AF_UNIX")
-        for i in range(3000):
-            flood.send(C.Heartbeat(t=0.0, id=i + 1))
-        handled = [0]
-
-        def drain() -> None:
-            import time
-
-            deadline = time.monotonic() + 10.0
-            while handled[0] < 3000 and time.monotonic() < deadline:
-                handled[0] += server.drain(lambda c: None)
-
-        th = threading.Thread(target=drain, daemon=True)
-        th.start()
-        th.join(15.0)
-        assert not th.is_alive(), f"drain blocked after {handled[0]} answers"
-        assert handled[0] == 3000 and server.dropped == 1
-        with pytest.raises(EOFError):
-            while True:
-                flood.recv()  # the answers that fitted, then the hang-up
-        other = CommandClient(name, timeout=5.0)
-        stop = threading.Event()
-
-        def serve() -> None:
-            while not stop.wait(0.001):
-                server.drain(lambda c: None)
-
-        th = threading.Thread(target=serve, daemon=True)
-        th.start()
-        try:
-            assert other.request(C.Heartbeat(t=0.0, id=1)).accepted
-        finally:
-            stop.set()
-            th.join()
-            other.close()
-    finally:
-        server.close()
-
-
 def test_precheck_checks_every_sample_before_the_loop_sees_the_command():
     """The receiving thread's precheck checks all samples of a planned trajectory and refuses an
     unplanned one; the loop then checks only the start. A plan it did not check (a forged one) the
@@ -448,3 +403,134 @@ def test_precheck_checks_every_sample_before_the_loop_sees_the_command():
     ok(loop.submit(pre))
     loop.run_for(800)
     assert loop.supervisor.state is S.READY and abs(loop._pose[0] - 0.46) < 1e-3
+
+
+# -- stopping safely: the e-stop word, stop categories, brakes ----------------------------------
+class _Backlog:
+    """A command queue that is never empty: drain handles 16 heartbeats a period, as the socket would."""
+
+    def __init__(self) -> None:
+        self.handled = 0
+
+    def drain(self, handle, **_) -> None:
+        for _ in range(16):
+            handle(C.Heartbeat(t=0.0))
+            self.handled += 1
+
+
+@pytest.mark.parametrize("state", [S.IDLE, S.HOMING, S.READY, S.RUNNING, S.PARKING, S.FAULT, S.ESTOP])
+def test_estop_word_latches_within_one_period_from_every_state_under_a_command_backlog(state):
+    """A request through the shared-memory word (empty cause included) latches the e-stop in the next
+    period, before the queue's backlog is touched; category 0 states are at 0 V in that period."""
+    loop = _into(S.READY if state is S.ESTOP else state)
+    if state is S.ESTOP:
+        loop.estop("first", category=0)
+    with SharedState.create(f"t_{os.urandom(4).hex()}", capacity=64) as shm:
+        loop.shm, loop._estop_seen = shm, shm.estop_requests()
+        loop.commands = backlog = _Backlog()
+        loop.run_for(2)
+        assert loop.supervisor.state is state and backlog.handled == 32
+        shm.request_estop("")
+        loop.run_for(1)
+        sup = loop.supervisor
+        assert sup.state is S.ESTOP and sup.cause == "operator"
+        assert sup.braking is (state in (S.READY, S.RUNNING, S.PARKING))
+        if not sup.braking:
+            assert np.all(loop.hw.output == 0.0) and not loop.hw.amplifiers_enabled
+        loop.commands = None
+        loop.shm = None
+
+
+def _raised_and_moving(**options) -> ControlLoop:
+    loop = ready_at_home(**options)
+    ok(loop.submit(C.RunTrajectory(trajectory=SliderGoal((0.30, 0.26, 0.22), 1.0, 0.2, 1.0))))
+    loop.run_for(400)
+    assert loop.supervisor.state is S.RUNNING and np.abs(loop._speeds).min() > 0.03
+    return loop
+
+
+def test_category_1_stop_from_a_raised_moving_pose_rests_then_powers_off_and_the_platform_stays():
+    """E-stop while rising at ~0.1-0.2 m/s: braked to rest within max_braking_time, brakes on under power,
+    then 0 V and amplifiers off; the platform then stays within 1 mm for 2 s (brakes hold it)."""
+    loop = _raised_and_moving()
+    sf, hw = ROBOT.params.safety, loop.hw
+    ok(loop.submit(C.EStop()))
+    periods = 0
+    while loop.supervisor.braking:
+        assert hw.amplifiers_enabled and loop.supervisor.state is S.ESTOP
+        loop.run_for(1)
+        periods += 1
+        assert periods * loop.period <= sf.max_braking_time
+    assert "brakes holding" in loop.supervisor.events[-1].message
+    assert np.all(hw.output == 0.0) and not hw.amplifiers_enabled and hw.card.brakes_engaged
+    rest = hw.plant.true_state.sliders.copy()
+    assert np.all(rest > HOME[0] + 0.005)  # stopped above home, on its way up
+    loop.run_for(2000)
+    assert np.abs(hw.plant.true_state.sliders - rest).max() < 1e-3
+    ok(loop.submit(C.Reset()))
+    assert loop.supervisor.state is S.IDLE and loop.supervisor.homed
+
+
+def _robot(**sections):
+    from server.model.robot import Robot
+
+    return Robot(ROBOT.params.replace(**sections))
+
+
+def test_category_0_cuts_at_once_and_an_unbraked_platform_falls_without_latching_again():
+    """Category 0 and no brakes: 0 V and amplifiers off in the e-stop's own call; the platform falls onto
+    its stops (physics), and reset then leads to idle and stays there, homing kept."""
+    robot = _robot(safety={"estop_category": 0}, hardware={"holding_brakes": False})
+    hw = SimHardware(robot.params, seed=3, start=parked_sliders(robot.params))
+    loop = ControlLoop(robot, hw, LoopOptions(heartbeat_timeout=math.inf))
+    loop.start()
+    loop.run_for(30)
+    ok(loop.submit(C.Home(method="known_pose", confirmed=True)))
+    ok(loop.submit(C.Enable()))
+    ok(loop.submit(C.RunTrajectory(trajectory=SliderGoal((0.24, 0.24, 0.24), 1.0, 0.1, 0.2))))
+    loop.run_for(8000)
+    assert loop.supervisor.state is S.READY, loop.supervisor.cause
+    ok(loop.submit(C.EStop()))
+    assert not loop.supervisor.braking and not hw.amplifiers_enabled and np.all(hw.card.volts == 0.0)
+    loop.run_for(1500)
+    assert np.all(hw.plant.true_state.sliders < robot.params.geometry.stroke[0] + 1e-3)  # it fell
+    ok(loop.submit(C.Reset()))
+    loop.run_for(500)
+    assert loop.supervisor.state is S.IDLE and loop.supervisor.homed
+
+
+@pytest.mark.parametrize("limit", ["hard_stroke", "encoder_jump"])
+def test_a_category_0_limit_while_braking_cuts_the_output_at_once(limit):
+    """During a category-1 stop a hard-stroke reading or an encoder jump ends the braking in that period."""
+    loop = _raised_and_moving()
+    ok(loop.submit(C.EStop()))
+    loop.run_for(3)
+    assert loop.supervisor.braking
+    if limit == "encoder_jump":
+        loop.hw.inject_fault("encoder_jump")
+    else:
+        lim = loop.supervisor.checker.limits
+        top = float(loop.hw.positions.max()) - 1e-3
+        loop.supervisor.checker.limits = dataclasses.replace(lim, hard_stroke=(lim.hard_stroke[0], top),
+                                                             soft_stroke=(lim.soft_stroke[0], top - 1e-3))
+    loop.run_for(1)
+    sup = loop.supervisor
+    assert not sup.braking and sup.state is S.ESTOP and sup.last_violation.limit == limit
+    assert np.all(loop.hw.output == 0.0) and not loop.hw.amplifiers_enabled and loop.hw.card.brakes_engaged
+
+
+def test_a_law_that_fails_while_braking_hands_over_to_the_fallback_then_category_0():
+    """The law raising mid-stop: the fallback PD+G brakes on; if that raises too, the output is cut."""
+    loop = _raised_and_moving()
+    ok(loop.submit(C.EStop()))
+    loop.run_for(2)
+
+    def broken(t, dt, state, ref):
+        raise ZeroDivisionError("plug-in bug")
+
+    loop.cycle.controller.compute = broken
+    loop.run_for(2)
+    assert loop.supervisor.braking and loop._braking.fallback and np.any(loop.hw.output != 0.0)
+    loop._fallback.controller.compute = broken
+    loop.run_for(1)
+    assert not loop.supervisor.braking and np.all(loop.hw.output == 0.0)

@@ -19,7 +19,7 @@ def raw() -> dict:
 
 
 def test_default_robot_has_design_values():
-    """The shipped robot file holds DESIGN.md's default values, in SI units."""
+    """The shipped robot file holds the default robot's values (the paper's drive, chosen geometry), SI units."""
     p = load_params()
     assert p.geometry.base_radius == 0.200 and p.geometry.platform_radius == 0.110
     assert p.geometry.rod_length == 0.300 and p.geometry.stroke == (0.02, 0.36)
@@ -102,6 +102,36 @@ def test_bad_values_are_refused_with_key_unit_and_bound(raw, section, key, value
         params_from_dict(raw)
 
 
+@pytest.mark.parametrize(("section", "key", "value", "pattern"), [
+    ("control", "period", 1e-9, r"'control.period' = 1e-09 \[s\] must be >= 0.0001 \(below 0.1 ms every cycle"),
+    ("control", "period", 1.0, r"'control.period' = 1 \[s\] must be <= 0.1"),
+    ("hardware", "watchdog", 1e9, r"'hardware.watchdog' = 1e\+09 \[s\] must be <= 1"),
+    ("hardware", "watchdog", 0.0005, r"'hardware.watchdog' = 0.0005 \[s\] must be > control.period = 0.001 \[s\]"),
+    ("inertia", "platform_mass", 1e300,
+     r"'inertia.platform_mass' = 1e\+300 \[kg\] must be <= 1000 \(a lab-scale robot\)"),
+    ("inertia", "slider_mass", 1e-300, r"'inertia.slider_mass' = 1e-300 \[kg\] must be >= 0.001 \(a lab-scale robot\)"),
+    ("inertia", "payload_mass", 1e6, r"'inertia.payload_mass' = 1e\+06 \[kg\] must be <= 1000"),
+    ("inertia", "rod_inertia", 1e9, r"'inertia.rod_inertia' = 1e\+09 \[kg\*m\^2\] must be <= 100"),
+    ("inertia", "platform_inertia", [1e6, 1e6, 1e6], r"'inertia.platform_inertia' has a principal moment 1e\+06 "
+                                                     r"\[kg\*m\^2\], must be <= 100 \(a lab-scale robot\)"),
+    ("geometry", "rod_length", 1e9, r"'geometry.rod_length' = 1e\+09 \[m\] must be <= 5 \(a lab-scale robot\)"),
+    ("workspace", "roll_range_deg", [-200.0, 200.0],
+     r"'workspace.roll_range' = -3.49066 \[rad\] must be >= -1.5708 \(±90°"),
+    ("workspace", "pitch_range_deg", [-20.0, 95.0], r"'workspace.pitch_range' = 1.65806 \[rad\] must be <= 1.5708"),
+    ("workspace", "roll_range_deg", [5.0, 20.0],
+     r"'workspace.roll_range' = \[0.0872665, 0.349066\] \[rad\] must contain the home pose's 0"),
+    ("workspace", "heave_range", [0.46, 0.54], r"'workspace.heave_range' = \[0.46, 0.54\] \[m\] must contain the home"),
+])
+def test_physically_absurd_values_are_refused(raw, section, key, value, pattern):
+    """Absurd periods, watchdogs, masses, inertias, lengths and ranges are refused, naming key, unit, bound."""
+    raw.setdefault(section, {})
+    for alt in (key, key.removesuffix("_deg")):
+        raw[section].pop(alt, None)
+    raw[section][key] = value
+    with pytest.raises(ConfigError, match=pattern):
+        params_from_dict(raw)
+
+
 def test_unassemblable_geometry_is_refused(raw):
     """A rod shorter than the rail-to-joint offset cannot be assembled."""
     raw["geometry"]["rod_length"] = 0.08
@@ -136,3 +166,31 @@ def test_custom_file_loads(tmp_path: Path):
     f = tmp_path / "robot.toml"
     f.write_text(text)
     assert load_params(f).geometry.rod_length == 0.320
+
+
+@pytest.mark.parametrize(("section", "key", "value", "pattern"), [
+    ("safety", "estop_category", 2, r"'safety.estop_category' = 2 \[\] must be <= 1 \(IEC 60204-1 stop category 0 or 1\)"),
+    ("safety", "fault_category", True, r"'safety.fault_category' must be an integer"),
+    ("safety", "braking_deceleration", 0.0, r"'safety.braking_deceleration' = 0 \[m/s\^2\] must be > 0"),
+    ("safety", "max_braking_time", 0.02,
+     r"'safety.max_braking_time' = 0.02 \[s\] must be >= 0.0366667 \[s\]: braking from the top slider speed 0.3333"),
+    ("safety", "rest_speed", -1.0, r"'safety.rest_speed' = -1 \[m/s\] must be > 0"),
+    ("safety", "stop_kind", 0, r"unknown key 'safety.stop_kind'"),
+    ("hardware", "holding_brakes", 1, r"'hardware.holding_brakes' must be true or false"),
+    ("hardware", "brake_engage_time", 2.0, r"'hardware.brake_engage_time' = 2 \[s\] must be <= 1"),
+    ("hardware", "brake_holding_force", 0.0, r"'hardware.brake_holding_force' = 0 \[N\] must be > 0"),
+    ("hardware", "watchdog_channel", 0, r"'hardware' digital outputs .* must be different channels"),
+    ("hardware", "brake_channel", -1, r"'hardware.brake_channel' = -1 \[\] must be >= 0"),
+])
+def test_stop_and_brake_settings_are_validated_with_key_unit_and_bound(raw, section, key, value, pattern):
+    """[safety] and the brake/watchdog keys of [hardware]: bad values refused naming key, unit and bound."""
+    raw.setdefault(section, {})[key] = value
+    with pytest.raises(ConfigError, match=pattern):
+        params_from_dict(raw)
+
+
+def test_default_robot_stops_in_category_1_with_brakes():
+    """The shipped robot: category 1 for e-stops and faults, 20 m/s^2 braking, holding brakes."""
+    p = load_params()
+    assert (p.safety.estop_category, p.safety.fault_category, p.safety.braking_deceleration) == (1, 1, 20.0)
+    assert p.hardware.holding_brakes and p.to_dict()["safety"]["max_braking_time"] == 0.5

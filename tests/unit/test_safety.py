@@ -211,3 +211,86 @@ def test_hardware_error_faults_and_holds_until_reconfigured():
     assert not sup.homed and not sup.reset()
     sup.release("hardware")
     assert sup.reset()
+
+
+def braking_in(state: SafetyState, **kw) -> Supervisor:
+    """A category-1 supervisor brought to ``state``."""
+    sup = Supervisor(LIMITS, estop_category=1, fault_category=1, **kw)
+    sup.set_homed(True)
+    for step in _PATHS[state]:
+        sup.require(step)
+    return sup
+
+
+@pytest.mark.parametrize("state", list(SafetyState))
+def test_category_1_brakes_only_from_ready_running_parking(state):
+    """An e-stop latches at once from every state; the output stays on (braking) only from the
+    states that hold the robot under control with homed encoders."""
+    sup = braking_in(state) if state in _PATHS else in_state(state)
+    sup.estop("operator")
+    assert sup.state is S.ESTOP
+    braking = state in (S.READY, S.RUNNING, S.PARKING)
+    assert sup.braking is braking and sup.amplifiers_enabled is braking
+    assert bool((sup.gate(np.ones(3)) == 1.0).all()) is braking
+    assert not sup.request(S.READY)
+
+
+def test_braking_ignores_soft_limits_but_a_category_0_limit_cuts_at_once():
+    """While braking a following error is ignored; a hard-stroke reading ends braking (estop, unhomed)."""
+    sup = braking_in(S.RUNNING)
+    sup.update(0.0, 0.001, MID, ZERO, ZERO, reference=MID + 0.05)
+    assert sup.state is S.FAULT and sup.braking and sup.cause == "following_error"
+    assert sup.update(0.001, 0.001, MID, ZERO, ZERO, reference=MID + 0.05) is None and sup.braking
+    assert not sup.reset() and "still braking" in sup.events[-1].message
+    v = sup.update(0.002, 0.001, np.array([0.19, 0.5, 0.19]), ZERO, ZERO)
+    assert v.limit == "hard_stroke" and sup.state is S.ESTOP and not sup.braking and not sup.homed
+    assert np.all(sup.gate(np.ones(3)) == 0.0)
+
+
+@pytest.mark.parametrize(("cause", "call"), [("encoder_jump", "update"), ("non_finite_output", "update"),
+                                             ("hardware", "fault"), ("estop_input", "estop"), ("operator", "cat0")])
+def test_category_0_causes_end_a_braking(cause, call):
+    """An encoder jump, a NaN output, a dead card, the e-stop input or an explicit category 0 stop the braking."""
+    sup = braking_in(S.READY)
+    sup.estop("operator")
+    assert sup.braking
+    if call == "update":
+        kw = {"count_step": 10**7} if cause == "encoder_jump" else {}
+        volts = np.array([math.nan, 0.0, 0.0]) if cause == "non_finite_output" else ZERO
+        assert sup.update(0.0, 0.001, MID, ZERO, volts, **kw).limit == cause
+    elif call == "fault":
+        sup.fault(cause, "card gone")
+    else:
+        sup.estop(cause, category=0 if call == "cat0" else None)
+    assert not sup.braking and sup.state is S.ESTOP
+
+
+def test_end_braking_powers_off_and_reset_then_works():
+    """end_braking records why, cuts the output; the reset after it leads to idle with the homing kept."""
+    events = []
+    sup = braking_in(S.RUNNING, on_event=events.append)
+    sup.estop("operator")
+    sup.end_braking("at rest", t=2.0)
+    assert not sup.braking and not sup.amplifiers_enabled and "at rest" in events[-1].message
+    assert sup.reset() and sup.state is S.IDLE and sup.homed
+
+
+def test_unpowered_platform_landing_on_its_lower_stops_latches_nothing():
+    """Output off, a slider read below the lower hard stroke (landing on the stop) latches nothing and
+    keeps the homing; reset waits until it reads within; above the upper stroke still e-stops."""
+    sup = in_state(S.ESTOP)
+    low = np.array([0.019, 0.19, 0.19])
+    assert sup.update(0.0, 0.001, low, ZERO, ZERO).limit == "hard_stroke"
+    assert sup.cause == "test" and sup.homed and not sup.reset()
+    sup.update(0.001, 0.001, MID, ZERO, ZERO)
+    assert sup.reset() and sup.state is S.IDLE
+    sup.update(0.002, 0.001, low, ZERO, ZERO)
+    assert sup.state is S.IDLE and sup.homed
+    sup.update(0.003, 0.001, np.array([0.19, 0.37, 0.19]), ZERO, ZERO)
+    assert sup.state is S.ESTOP and not sup.homed
+
+
+def test_stop_categories_must_be_0_or_1():
+    """A stop category other than 0 or 1 is refused naming the setting."""
+    with pytest.raises(SafetyError, match="estop_category must be the stop category 0 or 1"):
+        Supervisor(LIMITS, estop_category=2)

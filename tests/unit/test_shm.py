@@ -33,7 +33,7 @@ def _values(k: int, scale: float) -> dict:
     """Every float field of sample k equal to k·scale: a torn copy mixes two samples' values."""
     x = k * scale
     v = [x, x, x]
-    return dict(t=x, period=x, compute=x, late=x, slider_ref=v, pose_ref=v, sliders=v, slider_vel=v, pose=v,
+    return dict(t=x, period=x, compute=x, late=x, slider_ref=v, pose_ref=v, sliders=v, slider_velocity=v, pose=v,
                 forces=v, volts=v, overruns=k % 2**32, controller=k % 30000, state=k % 7, flags=k % 256)
 
 
@@ -73,7 +73,7 @@ def _reader(name: str, seconds: float, scale: float, out) -> None:
 def test_layout_is_defined_once_and_valid():
     """The record is 8-byte aligned, every field has a unit, and 3-vectors are float64 triples."""
     assert RECORD_DTYPE.itemsize % 8 == 0 and set(FIELD_UNITS) == set(RECORD_DTYPE.names)
-    for field in ("slider_ref", "pose_ref", "sliders", "slider_vel", "pose", "forces", "volts"):
+    for field in ("slider_ref", "pose_ref", "sliders", "slider_velocity", "pose", "forces", "volts"):
         assert RECORD_DTYPE.fields[field][0].shape == (3,) and RECORD_DTYPE.fields[field][0].base == np.float64
 
 
@@ -192,3 +192,11 @@ def test_unlink_and_validation_errors(name):
         foreign.close()
         foreign.unlink()
     assert not os.path.exists(f"/dev/shm/{name}")
+
+
+@pytest.mark.parametrize("bad", ["", "a/b", "x" * 31, "prs3 state", None])
+def test_bad_name_is_a_shared_state_error_naming_the_rule(bad):
+    """attach and create refuse a name that breaks the rule with a SharedStateError, not a raw OSError."""
+    for call in (SharedState.attach, SharedState.create):
+        with pytest.raises(SharedStateError, match=r"must be 1 to 30 characters from A-Z, a-z, 0-9 and _"):
+            call(bad)

@@ -62,3 +62,68 @@ def test_raw_counts_are_the_cards_values():
     hw.read(0.0, 1e-3)
     assert hw.raw_counts == tuple(int(c) for c in hw.plant.read_encoders())
     assert all(0 <= c < 2**32 for c in hw.raw_counts)
+
+
+def _cycle(hw: SimHardware, n: int, volts=(0.0, 0.0, 0.0)) -> None:
+    for _ in range(n):
+        hw.read(0.0, 1e-3)
+        hw.set_command(volts)
+        hw.write(0.0, 1e-3)
+
+
+def test_simulated_brakes_follow_the_brake_line_after_their_times():
+    """Brakes hold at power-up; enabled, they let go after brake_release_time; off, they grip after
+    brake_engage_time; the card's registers show enable, brake line, volts and the watchdog."""
+    hw = _hw()
+    assert hw.plant.brakes_engaged and hw.card.brakes_engaged and hw.brakes_settled
+    held = hw.plant.true_state.sliders.copy()
+    _cycle(hw, 500)
+    np.testing.assert_array_equal(hw.plant.true_state.sliders, held)  # unpowered, no sinking
+    hw.activate()
+    assert hw.card.enable and not hw.card.brakes_engaged and not hw.brakes_settled
+    _cycle(hw, 29, volts=(0.1, 0.1, 0.1))
+    assert hw.plant.brakes_engaged and not hw.brakes_settled  # 30 ms release time
+    _cycle(hw, 2, volts=(0.1, 0.1, 0.1))
+    assert not hw.plant.brakes_engaged and hw.brakes_settled
+    assert hw.card.volts.tolist() == pytest.approx([0.1, 0.1, 0.1])
+    count = hw.card.watchdog_count
+    hw.deactivate()
+    assert not hw.card.enable and hw.card.brakes_engaged and hw.card.volts.tolist() == [0.0, 0.0, 0.0]
+    _cycle(hw, 21)
+    assert hw.plant.brakes_engaged and hw.brakes_settled
+    assert hw.card.watchdog_count == count + 21
+
+
+def test_without_holding_brakes_the_unpowered_platform_falls():
+    """holding_brakes = false: nothing holds the platform at 0 V; it ends on its lower stops."""
+    params = ROBOT.params.replace(hardware={"holding_brakes": False})
+    hw = SimHardware(params, seed=3)
+    hw.configure()
+    assert not hw.plant.brakes_engaged
+    _cycle(hw, 3000)
+    assert np.all(hw.plant.true_state.sliders < params.geometry.stroke[0] + 1e-3)
+
+
+def test_a_named_card_block_exists_from_configure_to_shutdown():
+    """SimHardware(card=name): the shared registers appear at configure (not before: a live loop's block
+    is never replaced by a loop that then refuses to start) and their name goes at shutdown."""
+    import uuid
+
+    from server.errors import HardwareError
+    from server.io.sim_card import SimCard
+
+    name = f"t_{uuid.uuid4().hex[:8]}_card"
+    hw = SimHardware(ROBOT.params, seed=3, card=name)
+    with pytest.raises(HardwareError):
+        SimCard.attach(name)
+    hw.configure()
+    hw.activate()
+    hw.set_command([0.5, 0.5, 0.5])
+    hw.write(0.0, 1e-3)
+    seen = SimCard.attach(name)
+    assert seen.enable and seen.volts.tolist() == [0.5, 0.5, 0.5] and seen.watchdog_count == 1
+    hw.shutdown()
+    assert not seen.enable and seen.brakes_engaged and seen.volts.tolist() == [0.0, 0.0, 0.0]
+    seen.close(unlink=False)
+    with pytest.raises(HardwareError):
+        SimCard.attach(name)

@@ -291,3 +291,34 @@ def test_sim_benchmark_reports_every_figure():
     if "mujoco" in r:
         assert r["ratio_ours_to_mujoco"] > 0
     assert "x real time" in bench_sim.report(r)
+
+
+@pytest.mark.parametrize("friction", [True, False])
+def test_engaged_brakes_hold_the_unpowered_platform_and_release_lets_it_fall(friction):
+    """Brakes (200 N) hold a falling platform within a few mm and then still; released, it falls to its stops."""
+    sim = VirtualRobot(PARAMS, friction=friction)
+    sim.reset(sliders_dot=(-0.1, -0.1, -0.1))  # moving down when the brakes grip
+    sim.set_brakes(True, 200.0)
+    for _ in range(200):
+        sim.step(np.zeros(3), DT)
+    held = np.asarray(sim.true_state.sliders).copy()
+    assert np.all(held > ROBOT.home.sliders[0] - 5e-3) and sim.brakes_engaged
+    for _ in range(2000):
+        sim.step(np.zeros(3), DT)
+    np.testing.assert_allclose(sim.true_state.sliders, held, atol=1e-9)
+    sim.set_brakes(False)
+    for _ in range(3000):
+        sim.step(np.zeros(3), DT)
+    assert np.all(sim.true_state.sliders < PARAMS.geometry.stroke[0] + 1e-3)
+
+
+def test_a_brake_weaker_than_the_load_slips():
+    """A 1 N brake on a frictionless plant cannot hold the platform's weight: it slides down."""
+    sim = VirtualRobot(PARAMS, friction=False)
+    sim.set_brakes(True, 1.0)
+    s0 = np.asarray(sim.true_state.sliders).copy()
+    for _ in range(300):
+        sim.step(np.zeros(3), DT)
+    assert np.all(sim.true_state.sliders < s0 - 1e-3)
+    with pytest.raises(DynamicsError, match=r"holding_force must be finite and >= 0 \[N\]"):
+        sim.set_brakes(True, math.nan)

@@ -118,7 +118,7 @@ class _FakeLibc:
 def test_memory_is_locked_on_fault_with_a_clean_fallback(monkeypatch, onfault_ok):
     """mlockall(CURRENT|FUTURE|ONFAULT) first (no populating every mapped library); where the
     kernel refuses ONFAULT, plain CURRENT|FUTURE, and the report says which."""
-    from server.control import realtime
+    from server.control.runtime import realtime
 
     libc = _FakeLibc(onfault_ok)
     monkeypatch.setattr(realtime.ctypes, "CDLL", lambda *a, **k: libc)

@@ -1,77 +1,137 @@
-"""Front-end side of the control loop: start or attach, command, read state, record.
+"""Front-end side of the control loop: start or attach, command, read state.
 
 ::
 
     client = LoopClient.start(LoopOptions(name="prs3_state"))   # spawns the loop process
-    client = LoopClient.attach("prs3_state")                     # or reattach to a running one
+    viewer = LoopClient.attach("prs3_state")                     # a viewer (no commands, no heartbeat)
     client.home(); client.enable(); client.move_sliders(robot.home.sliders)
     reply = client.set_gains({"kp": 20000.0})                    # Ack or Reject(reason)
-    snap = client.snapshot()                                     # latest record, never torn
-    with client.record("run.parquet", {"controller": "pd-g"}): ...
+    snap = client.snapshot()                                     # latest Sample, never torn
     client.stop()                                                # SIGTERM: 0 V, amplifiers off
 
 The client stamps the heartbeat in shared memory from a thread; if it dies or stops, the
 loop parks the platform after ``heartbeat_timeout``. Trajectories are planned here (on the
-front end: planning takes longer than a period) and sent as a :class:`PlannedTrajectory`;
-the loop checks the plan once more before playing it.
+front end: planning takes longer than a period) and written into a shared-memory segment
+(:mod:`~server.control.link.plan_shm`, arrays of a declared shape); the loop copies and checks
+the plan once more before playing it.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import os
 import signal
 import threading
 import time
-from collections.abc import Iterator, Mapping
-from pathlib import Path
-from typing import Any
+from collections.abc import Callable, Mapping
+from typing import Any, Literal, Self
 
 import numpy as np
 import numpy.typing as npt
 
 from server.control.link import commands
 from server.control.link.channel import CommandClient
-from server.control.link.commands import InjectFault, StatusQuery
+from server.control.link.commands import EStop, InjectFault, StatusQuery, StatusReply
 from server.control.link.launcher import LoopProcess
 from server.control.link.options import LoopOptions
-from server.runs.recorder import Recorder, RunSummary
-from server.control.trajectories.sources import PlannedTrajectory, SliderGoal
-from server.control.safety.supervisor import SafetyState
+from server.control.link.plan_shm import write_plan
+from server.control.link.sample import Sample
 from server.control.link.shm import DEFAULT_NAME, RingReader, SharedState
+from server.control.link.status import LoopStatus
+from server.control.safety.supervisor import SafetyState
 from server.control.trajectories import PointToPoint, plan
-from server.errors import SharedStateError, TrajectoryError
+from server.control.trajectories.sources import SliderGoal
+from server.errors import (
+    CommandError,
+    ConfigError,
+    LoopDeadError,
+    RoleError,
+    SharedStateError,
+    TrajectoryError,
+    WireError,
+)
 from server.model.robot import Robot
 
-__all__ = ["LoopClient"]
+__all__ = ["DEAD_AFTER", "DEAD_AFTER_PERIODS", "LoopClient", "ROLES", "Role", "VIEWER_COMMANDS", "running_pid"]
 
 _STATES = list(SafetyState)
 
+Role = Literal["operator", "viewer"]
+ROLES: tuple[Role, ...] = ("operator", "viewer")
+VIEWER_COMMANDS: tuple[type[commands.Command], ...] = (StatusQuery, EStop)
+"""What a viewer's client may send: it watches, and may stop the robot in an emergency."""
+DEAD_AFTER = 0.5
+"""A loop that has not published for longer than this [s] (or DEAD_AFTER_PERIODS periods) is dead or frozen."""
+DEAD_AFTER_PERIODS = 50
 
-def _unchecked(cls: type[commands.Command], **fields: Any) -> commands.Command:
-    """A command built without its own validation, for the loop to judge (see set_gains)."""
-    cmd = object.__new__(cls)
-    for k, v in fields.items():
-        object.__setattr__(cmd, k, v)
-    return cmd
+
+def _pid_alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process: it exists
+        return True
+    return True
+
+
+def running_pid(name: str) -> int | None:
+    """The pid of the live loop whose shared state is ``name``, or None (no block, or a dead owner's)."""
+    try:
+        state = SharedState.attach(name)
+    except SharedStateError:
+        return None
+    try:
+        pid = state.owner_pid
+    finally:
+        state.close()
+    return pid if _pid_alive(pid) else None
+
+
+def _vector(value: Any, field: str, unit: str) -> tuple[float, float, float]:
+    """Three floats from any 3-sequence (an array, a list), or CommandError naming the field."""
+    try:
+        v = np.asarray(value, dtype=np.float64).reshape(3)
+    except (TypeError, ValueError, OverflowError):
+        raise CommandError(f"{field} must be 3 finite numbers [{unit}], got {commands.show(value)}") from None
+    return (float(v[0]), float(v[1]), float(v[2]))
 
 
 class LoopClient:
     """A front end's handle on one control loop (by shared-state name).
 
+    Roles: the ``"operator"``'s client commands the robot and beats the heartbeat from a
+    thread (the loop parks the platform when the beats stop); a ``"viewer"``'s client (a
+    console view, a recorder) reads snapshots, history and status and may e-stop, but sends
+    no other command (:class:`~server.errors.RoleError`) and never beats, so it cannot keep
+    the loop from parking once the operator's front end died. :meth:`start` makes an
+    operator; :meth:`attach` a viewer unless asked otherwise (the safe default: a forgotten
+    attach never keeps a robot moving).
+
+    Liveness: :meth:`snapshot`, :meth:`status` and :meth:`send` raise
+    :class:`~server.errors.LoopDeadError` when the loop's process is gone or it has not
+    published for ``max(DEAD_AFTER, DEAD_AFTER_PERIODS × T)`` seconds, whatever its last
+    snapshot says.
+
     Args:
         name: the loop's shared-state name.
+        role: ``"operator"`` or ``"viewer"`` (see above).
         robot: the robot (for planning); default: the default robot file.
         process: the loop process if this client spawned it.
-        heartbeat_interval: beat every this often [s] from a thread (None: no thread).
+        heartbeat_interval: the operator beats every this often [s] from a thread (None: no thread).
         timeout: how long :meth:`send` waits for an answer [s].
     """
 
-    def __init__(self, name: str = DEFAULT_NAME, *, robot: Robot | None = None, process: LoopProcess | None = None,
-                 heartbeat_interval: float | None = 0.1, timeout: float = 5.0) -> None:
+    def __init__(self, name: str = DEFAULT_NAME, *, role: Role = "operator", robot: Robot | None = None,
+                 process: LoopProcess | None = None, heartbeat_interval: float | None = 0.1,
+                 timeout: float = 5.0) -> None:
+        if role not in ROLES:
+            raise ConfigError(f"role must be one of {', '.join(ROLES)}, got {commands.show(role)}")
         self.name = name
+        self.role: Role = role
         self.process = process
         self.state = SharedState.attach(name)
         self.link = CommandClient(name, timeout=timeout)
@@ -86,7 +146,7 @@ class LoopClient:
         self._beating = threading.Event()
         self._closed = threading.Event()
         self._thread: threading.Thread | None = None
-        if heartbeat_interval is not None:
+        if heartbeat_interval is not None and role == "operator":
             self._beating.set()
             self._thread = threading.Thread(target=self._beat_forever, args=(heartbeat_interval,),
                                             name="prs3-heartbeat", daemon=True)
@@ -107,23 +167,39 @@ class LoopClient:
     @classmethod
     def start(cls, options: LoopOptions | None = None, *, robot: Robot | None = None,
               startup_timeout: float = 120.0, **client_options: Any) -> LoopClient:
-        """Start the loop process (:class:`~server.control.link.launcher.LoopProcess`) and attach to it.
+        """Start the loop process (:class:`~server.control.link.launcher.LoopProcess`) and attach
+        to it as its operator.
+
+        One loop per name: refused while a loop of that name lives. If anything fails after
+        the spawn (the robot file, the client), the process is stopped (SIGTERM, then SIGKILL)
+        before the error goes on: a failed start leaves no process behind.
 
         Raises:
-            SharedStateError: the process exited, or did not get ready within ``startup_timeout`` [s].
+            SharedStateError: a loop of that name runs already; the process exited, or did not
+                get ready within ``startup_timeout`` [s].
         """
         options = options or LoopOptions()
+        pid = running_pid(options.name)
+        if pid is not None:
+            raise SharedStateError(f"loop {options.name!r} already runs as pid {pid}: stop it or choose another name")
         process = LoopProcess(options, startup_timeout=startup_timeout)
-        if robot is None and options.robot_file is not None:
-            from server.model import load_robot
+        try:
+            if robot is None and options.robot_file is not None:
+                from server.model import load_robot
 
-            robot = load_robot(options.robot_file)
-        return cls(options.name, robot=robot, process=process, **client_options)
+                robot = load_robot(options.robot_file)
+            return cls(options.name, robot=robot, process=process, **{"role": "operator", **client_options})
+        except BaseException:
+            process.terminate()
+            if process.join(5.0) is None:
+                process.kill()
+            raise
 
     @classmethod
-    def attach(cls, name: str = DEFAULT_NAME, **client_options: Any) -> LoopClient:
-        """Attach to a running loop by name (e.g. after the front end restarted)."""
-        return cls(name, **client_options)
+    def attach(cls, name: str = DEFAULT_NAME, *, role: Role = "viewer", **client_options: Any) -> LoopClient:
+        """Attach to a running loop by name: a viewer by default; a restarted operator's front
+        end passes ``role="operator"`` (and beats the heartbeat again)."""
+        return cls(name, role=role, **client_options)
 
     def close(self) -> None:
         """Detach; the loop keeps running (and parks if no other front end beats)."""
@@ -135,7 +211,8 @@ class LoopClient:
         self.state.close()
 
     def stop(self, timeout: float = 10.0) -> int | None:
-        """Stop the loop process (SIGTERM: 0 V, amplifiers off, shared state removed) and detach."""
+        """Stop the loop process (SIGTERM: 0 V, amplifiers off, shared state removed) and detach (operator only)."""
+        self._operator("stop the loop")
         pid = self.state.owner_pid
         self.close()
         with contextlib.suppress(ProcessLookupError):
@@ -152,7 +229,7 @@ class LoopClient:
             time.sleep(0.05)
         return None
 
-    def __enter__(self) -> LoopClient:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -165,30 +242,72 @@ class LoopClient:
                 self.state.beat()
 
     def heartbeat(self) -> None:
-        """Beat once now."""
+        """Beat once now (operator only)."""
+        self._operator("beat the heartbeat")
         self.state.beat()
 
     def pause_heartbeat(self, paused: bool = True) -> None:
-        """Stop (or resume) the heartbeat thread's beats, as a hung front end would."""
+        """Stop (or resume) the heartbeat thread's beats, as a hung front end would (operator only)."""
+        self._operator("beat the heartbeat")
         if paused:
             self._beating.clear()
         else:
             self._beating.set()
 
+    def _operator(self, action: str) -> None:
+        if self.role != "operator":
+            raise RoleError(f"a viewer's client cannot {action}: attach with role='operator' (viewers may only "
+                            f"query the status and e-stop)")
+
+    # -- liveness ------------------------------------------------------------------------------
+    @property
+    def dead_after(self) -> float:
+        """A loop silent for longer than this is dead or frozen [s]: max(DEAD_AFTER, DEAD_AFTER_PERIODS × T)."""
+        return max(DEAD_AFTER, DEAD_AFTER_PERIODS * (self._period or 0.0))
+
+    def check_alive(self) -> None:
+        """Raise :class:`LoopDeadError` if the loop's process is gone or it stopped publishing.
+
+        Raises:
+            LoopDeadError: naming the age of its last publish [s] and its pid.
+        """
+        pid = self.state.owner_pid
+        age = self.state.loop_age()
+        alive = self.process.is_alive() if self.process is not None else _pid_alive(pid)
+        if not alive:
+            raise LoopDeadError(f"control loop {self.name!r} is dead: its process {pid} is gone (last publish "
+                                f"{age:.3g} s ago); the robot's state is unknown", age=age, pid=pid)
+        limit = self.dead_after
+        if age > limit:
+            raise LoopDeadError(f"control loop {self.name!r} (pid {pid}) is frozen or dead: no publish for {age:.3g} s "
+                                f"(limit {limit:g} s)", age=age, pid=pid)
+
     # -- commands ------------------------------------------------------------------------------
     def send(self, command: commands.Command, timeout: float | None = None) -> commands.Reply:
-        """Send a command and wait for its Ack or Reject (a Reject "timeout: ..." if none comes)."""
+        """Send a command and wait for its Ack or Reject (a Reject "timeout: ..." if none comes).
+
+        Raises:
+            RoleError: a viewer's client sends a command other than StatusQuery or EStop.
+            LoopDeadError: the loop is dead or frozen.
+        """
+        if not isinstance(command, VIEWER_COMMANDS):
+            self._operator(f"send {type(command).__name__}")
+        self.check_alive()
         if command.id < 0:
-            command = _with_id(command, self.link.next_id())
-        reply = self.link.request(command, timeout)
-        # Records from the next one on show the command's effect (the loop drains after publishing).
-        self._fence = self.state.written + 1
+            command = dataclasses.replace(command, id=self.link.next_id())
+        try:
+            reply = self.link.request(command, timeout)
+        except WireError as exc:  # a field the socket cannot carry (beyond its range or cap)
+            return commands.Reject(command.id, command.kind, str(exc))
+        # The loop answers between its publish and the next one: records from index `written`
+        # on show the command's effect; snapshot() waits for the first of them.
+        self._fence = self.state.written
         return reply
 
     def home(self, method: str = "known_pose", sliders: npt.ArrayLike | None = None) -> commands.Reply:
         """Home: at the operator-confirmed known pose (default: parked) or at the hard stops."""
         if method == "known_pose":
-            s = None if sliders is None else tuple(float(v) for v in np.asarray(sliders).reshape(3))
+            s = None if sliders is None else _vector(sliders, "home.sliders", "m")
             return self.send(commands.Home(method="known_pose", sliders=s, confirmed=True))
         return self.send(commands.Home(method="hard_stop"))
 
@@ -203,8 +322,11 @@ class LoopClient:
 
     def set_gains(self, gains: Mapping[str, Any]) -> commands.Reply:
         """New gains; the loop judges them against the running law's bounds (InvalidGain message)."""
-        items = tuple(sorted((k, v if isinstance(v, (tuple, list)) else (v, v, v)) for k, v in gains.items()))
-        return self.send(_unchecked(commands.SetGains, gains=items, id=self.link.next_id()))
+        try:
+            command = commands.SetGains.of(gains)
+        except CommandError as exc:
+            return commands.Reject(-1, "gains", str(exc))
+        return self.send(command)
 
     def run_trajectory(self, trajectory: Any, description: str = "") -> commands.Reply:
         """Plan a task trajectory here (workspace and speed checks) and have the loop follow it.
@@ -214,18 +336,30 @@ class LoopClient:
         """
         try:
             joint = plan(self.robot, trajectory, period=self.period)
-        except TrajectoryError as exc:
+            segment = write_plan(joint)
+        except (TrajectoryError, CommandError) as exc:
             return commands.Reject(-1, "trajectory", str(exc))
-        return self.send(commands.RunTrajectory(trajectory=PlannedTrajectory(joint, description), description=description))
+        with segment:  # unlinked when answered (the loop unlinks it once copied, too)
+            try:
+                command = commands.RunTrajectory(plan=segment.name, description=description)
+            except CommandError as exc:
+                return commands.Reject(-1, "trajectory", str(exc))
+            # the loop checks ~1 µs a sample: allow for it beyond the usual answer time
+            return self.send(command, timeout=self.link.timeout + 2e-6 * len(joint))
 
     def move_sliders(self, goal: npt.ArrayLike, *, duration: float = 1.0, max_speed: float = 0.05) -> commands.Reply:
         """Slider-space move to ``goal`` [m] (e.g. out of the parked pose to home)."""
-        g = tuple(float(v) for v in np.asarray(goal).reshape(3))
-        return self.send(commands.RunTrajectory(trajectory=SliderGoal(g, duration, max_speed), description="slider move"))
+        try:
+            g = tuple(float(v) for v in np.asarray(goal, dtype=np.float64).reshape(3))
+            command = commands.RunTrajectory(goal=SliderGoal(g, duration, max_speed),  # type: ignore[arg-type]
+                                             description="slider move")
+        except (CommandError, TypeError, ValueError) as exc:
+            return commands.Reject(-1, "trajectory", f"slider goal must be 3 heights [m]: {exc}")
+        return self.send(command)
 
     def jog(self, rates: npt.ArrayLike) -> commands.Reply:
         """Jog at (heave [m/s], roll [rad/s], pitch [rad/s]); repeat within the jog timeout to go on."""
-        return self.send(commands.Jog(rates=tuple(float(v) for v in np.asarray(rates).reshape(3))))
+        return self.send(commands.Jog(rates=_vector(rates, "jog.rates", "m/s, rad/s, rad/s")))
 
     def stop_motion(self) -> commands.Reply:
         return self.send(commands.Stop())
@@ -233,8 +367,19 @@ class LoopClient:
     def park(self) -> commands.Reply:
         return self.send(commands.Park())
 
-    def estop(self, cause: str = "operator") -> commands.Reply:
-        return self.send(commands.EStop(cause=cause))
+    def estop(self, cause: object = "operator") -> commands.Reply:
+        """Emergency stop, never refused (any cause; viewers too).
+
+        Writes the shared e-stop word first (the loop checks it at the start of every
+        period, behind no command queue), then sends the :class:`EStop` command as well and
+        returns its answer (within about a period).
+
+        Raises:
+            LoopDeadError: the loop is dead or frozen (the word is written all the same).
+        """
+        text = commands.estop_cause(cause)
+        self.state.request_estop(text)
+        return self.send(commands.EStop(cause=text))
 
     def reset(self) -> commands.Reply:
         return self.send(commands.Reset())
@@ -245,82 +390,84 @@ class LoopClient:
         answering (``"read"``, ``"write"``; sim backend), or neither (``"none"``)."""
         return self.send(InjectFault(fault=fault, counts=counts, channel=channel))
 
-    def status(self) -> dict[str, Any]:
-        """The loop's state, controller, gains and timing summary (p50/p99/max per stage)."""
+    def status(self) -> LoopStatus:
+        """The loop's account of itself: state, controller, gains, files, timing summary.
+
+        Raises:
+            SharedStateError: no status came (the answer's reason named).
+            LoopDeadError: the loop is dead or frozen.
+        """
         reply = self.send(StatusQuery())
-        if not reply.accepted:
-            raise SharedStateError(f"status refused: {reply.reason}")  # type: ignore[union-attr]
-        return json.loads(reply.message)  # type: ignore[union-attr]
+        if not isinstance(reply, StatusReply):
+            raise SharedStateError(f"status refused: {getattr(reply, 'reason', reply)}")
+        self._period = reply.status.period
+        return reply.status
 
     # -- state -----------------------------------------------------------------------------------
     @property
     def period(self) -> float:
         """The loop's control period [s] (asked once)."""
         if self._period is None:
-            self._period = float(self.status()["period"])
+            self._period = float(self.status().period)
         return self._period
 
-    def snapshot(self) -> np.void:
-        """The latest cycle's record (consistent; see :mod:`server.control.link.shm`)."""
+    def snapshot_record(self) -> np.void:
+        """The latest cycle's raw :data:`RECORD_DTYPE` record (consistent; the hot path).
+
+        Raises:
+            LoopDeadError: the loop is dead or frozen.
+        """
+        self.check_alive()
         return self.state.snapshot()
 
+    def snapshot(self) -> Sample:
+        """The latest cycle as a :class:`Sample` (consistent; see :mod:`server.control.link.shm`).
+
+        After a command's answer it is a record written after the command was carried out
+        (it waits for that record, at most a period), so it shows the command's effect.
+
+        Raises:
+            LoopDeadError: the loop is dead or frozen.
+        """
+        return Sample.from_record(self._fenced_record())
+
+    def _fenced_record(self) -> np.void:
+        """The latest raw record, written after the last command's answer (waits for it, about a period)."""
+        record = self.snapshot_record()
+        while int(record["index"]) < self._fence:
+            time.sleep(2e-4)
+            record = self.snapshot_record()
+        return record
+
     def safety_state(self) -> SafetyState:
-        return _STATES[int(self.snapshot()["state"])]
+        """The safety state of the latest record (written after the last command's answer, as :meth:`snapshot`)."""
+        return _STATES[int(self._fenced_record()["state"])]
 
     def reader(self, start: str = "latest") -> RingReader:
         """A reader of the full-rate history."""
         return self.state.reader(start)  # type: ignore[arg-type]
 
-    def wait_for(self, predicate: Any, timeout: float = 10.0, poll: float = 0.005) -> np.void:
-        """Poll snapshots until ``predicate(snapshot)`` holds; the last snapshot (raises on timeout).
+    def wait_for(self, predicate: Callable[[Sample], bool], timeout: float = 10.0, poll: float = 0.005) -> Sample:
+        """Poll snapshots until ``predicate(sample)`` holds; the last sample (raises on timeout).
 
-        Only records written after the last command's answer count, so a wait after a command
-        sees its effect.
+        Only records written after the last command's answer count (see :meth:`snapshot`),
+        so a wait after a command sees its effect.
+
+        Raises:
+            TimeoutError: not within ``timeout`` [s] (the last state and loop time named).
+            LoopDeadError: the loop died or froze meanwhile.
         """
         deadline = time.monotonic() + timeout
         while True:
             snap = self.snapshot()
-            if int(snap["index"]) >= self._fence and predicate(snap):
+            if predicate(snap):
                 return snap
             if time.monotonic() > deadline:
-                raise TimeoutError(f"condition not met within {timeout:g} s; state "
-                                   f"{_STATES[int(snap['state'])].value}, t = {float(snap['t']):.3f} s")
+                raise TimeoutError(f"condition not met within {timeout:g} s; state {snap.state.value}, "
+                                   f"t = {snap.t:.3f} s")
             time.sleep(poll)
 
-    def wait_state(self, state: SafetyState | str, timeout: float = 10.0) -> np.void:
-        code = SafetyState(state).code
-        return self.wait_for(lambda s: int(s["state"]) == code, timeout)
-
-    @contextlib.contextmanager
-    def record(self, path: str | Path, metadata: dict[str, Any] | None = None, *,
-               poll_interval: float = 0.05) -> Iterator[Recorder]:
-        """Record every history sample into a run file from a thread while the block runs.
-
-        The run's metadata starts from the loop's own account of itself (robot and model
-        files, backend, period, the controller in charge and its gains, the controller and
-        state names by the ids the records carry), under ``loop``; ``metadata`` (the
-        trajectory, the operator's notes...) is added at the top level.
-        """
-        status = self.status()
-        loop = {k: status.get(k) for k in ("robot_file", "model_file", "backend", "period", "controller", "gains",
-                                           "controllers", "states", "source", "state")}
-        recorder = Recorder(self.state, path, {"loop": loop, **(metadata or {})})
-        stop = threading.Event()
-        result: list[RunSummary] = []
-        thread = threading.Thread(target=lambda: result.append(recorder.run(stop, poll_interval=poll_interval)),
-                                  name="prs3-recorder", daemon=True)
-        thread.start()
-        try:
-            yield recorder
-        finally:
-            stop.set()
-            thread.join()
-
-
-def _with_id(command: commands.Command, id: int) -> commands.Command:
-    new = object.__new__(type(command))
-    for f in dataclasses.fields(command):
-        object.__setattr__(new, f.name, getattr(command, f.name))
-    object.__setattr__(new, "id", id)
-    return new
-
+    def wait_state(self, state: SafetyState | str, timeout: float = 10.0) -> Sample:
+        """Wait until the loop is in ``state``; the first sample in it."""
+        want = SafetyState(state)
+        return self.wait_for(lambda s: s.state is want, timeout)

@@ -28,6 +28,7 @@ with each other, which x86-64 guarantees (each numpy store/copy is a separate C 
 from __future__ import annotations
 
 import os
+import re
 import struct
 import time
 import zlib
@@ -40,10 +41,21 @@ import numpy.typing as npt
 from server.errors import SharedStateError
 
 __all__ = ["DEFAULT_CAPACITY", "DEFAULT_NAME", "ESTOP_CAUSE_BYTES", "ESTOP_DTYPE", "FIELD_UNITS", "HEARTBEAT_DTYPE",
-           "LAYOUT_VERSION", "RECORD_DTYPE",
-           "RingReader", "SharedState", "layout_hash"]
+           "LAYOUT_VERSION", "NAME_RULE", "RECORD_DTYPE",
+           "RingReader", "SharedState", "check_name", "layout_hash"]
 
 DEFAULT_NAME = "prs3_state"
+NAME_RULE = "1 to 30 characters from A-Z, a-z, 0-9 and _"
+"""What a shared-state name may be (it names the command socket too, whose path is short)."""
+_NAME = re.compile(r"[A-Za-z0-9_]{1,30}")
+
+
+def check_name(name: object) -> str:
+    """``name`` if it follows :data:`NAME_RULE`, else a SharedStateError naming it and the rule."""
+    if not isinstance(name, str) or _NAME.fullmatch(name) is None:
+        raise SharedStateError(f"shared-state name {name!r} must be {NAME_RULE}")
+    return name
+
 DEFAULT_CAPACITY = 1 << 15
 """History records kept: 32.8 s at 1 kHz (about 7 MB)."""
 LAYOUT_VERSION = 2
@@ -58,7 +70,7 @@ RECORD_DTYPE = np.dtype([
     ("slider_ref", "<f8", _V3),  # slider references [m]
     ("pose_ref", "<f8", _V3),  # pose reference heave [m], roll, pitch [rad]
     ("sliders", "<f8", _V3),   # measured slider heights [m]
-    ("slider_vel", "<f8", _V3),  # estimated slider speeds [m/s]
+    ("slider_velocity", "<f8", _V3),  # estimated slider velocities [m/s]
     ("pose", "<f8", _V3),      # measured pose (FK) heave [m], roll, pitch [rad]
     ("forces", "<f8", _V3),    # controller forces [N]
     ("volts", "<f8", _V3),     # volts sent to the DAC [V]
@@ -71,7 +83,7 @@ RECORD_DTYPE = np.dtype([
 
 FIELD_UNITS: dict[str, str] = {
     "index": "", "t": "s", "period": "s", "compute": "s", "late": "s", "slider_ref": "m",
-    "pose_ref": "m,rad,rad", "sliders": "m", "slider_vel": "m/s", "pose": "m,rad,rad", "forces": "N",
+    "pose_ref": "m,rad,rad", "sliders": "m", "slider_velocity": "m/s", "pose": "m,rad,rad", "forces": "N",
     "volts": "V", "overruns": "", "controller": "", "state": "", "flags": "",
 }
 """Unit of every record field (for run files and the console)."""
@@ -132,6 +144,24 @@ def _open_untracked(name: str) -> shared_memory.SharedMemory:
         resource_tracker.register = register  # type: ignore[assignment]
 
 
+def _header_pid(shm: shared_memory.SharedMemory) -> int | None:
+    """The creator's pid in a prs3 block's header (None: not a prs3 block)."""
+    if shm.size < _HEADER.size:
+        return None
+    magic, *_, pid = _HEADER.unpack_from(shm.buf, 0)
+    return int(pid) if magic == _MAGIC else None
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process: it lives
+        return True
+    return pid > 0
+
+
 class SharedState:
     """The shared block; use :meth:`create` (control process) or :meth:`attach` (readers)."""
 
@@ -167,6 +197,7 @@ class SharedState:
         Raises:
             SharedStateError: the name is taken (another loop runs) and ``replace`` is False.
         """
+        check_name(name)
         if capacity < 2:
             raise SharedStateError(f"capacity must be >= 2 records, got {capacity}")
         size = _RING_AT + capacity * RECORD_DTYPE.itemsize
@@ -176,6 +207,11 @@ class SharedState:
             except FileNotFoundError:
                 pass
             else:
+                pid = _header_pid(stale)
+                if pid is not None and pid != os.getpid() and _pid_alive(pid):
+                    stale.close()
+                    raise SharedStateError(f"loop {name!r} already runs as pid {pid}: its shared state is not "
+                                           "stale and is not replaced")
                 stale.close()
                 stale.unlink()
         try:
@@ -195,6 +231,7 @@ class SharedState:
         Raises:
             SharedStateError: no such block, or not a prs3 block of this layout.
         """
+        check_name(name)
         try:
             shm = _open_untracked(name)
         except FileNotFoundError:
@@ -257,7 +294,7 @@ class SharedState:
         return self._widx_word[0]
 
     def publish(self, *, t: float, period: float, compute: float, late: float, slider_ref: Any, pose_ref: Any,
-                sliders: Any, slider_vel: Any, pose: Any, forces: Any, volts: Any, overruns: int,
+                sliders: Any, slider_velocity: Any, pose: Any, forces: Any, volts: Any, overruns: int,
                 controller: int, state: int, flags: int = 0) -> int:
         """Write one cycle into the ring and the snapshot; returns its index.
 
@@ -267,7 +304,7 @@ class SharedState:
         i = self._widx_word[0]
         at = _RING_AT + (i % self.capacity) * self._size
         _RECORD.pack_into(self._buf, at, i, t, period, compute, late, *_items(slider_ref), *_items(pose_ref),
-                          *_items(sliders), *_items(slider_vel), *_items(pose), *_items(forces), *_items(volts),
+                          *_items(sliders), *_items(slider_velocity), *_items(pose), *_items(forces), *_items(volts),
                           overruns, controller, state, flags)
         self._commit(i, at)
         return i
@@ -343,6 +380,22 @@ class SharedState:
         hb = self._hb
         return float(hb["t"][0]), int(hb["count"][0])
 
+    def beat_count(self) -> int:
+        """Beats so far (the loop compares it every period: cheaper than :meth:`heartbeat`)."""
+        return int(self._hb["count"][0])
+
+    def prefault(self) -> None:
+        """Touch every page of the history ring now (the owner, before the loop starts).
+
+        Otherwise the ring's pages become resident one by one as the writer first reaches them
+        (capacity x record size, 7 MB by default): page faults inside the loop's periods and a
+        resident size that climbs for the first capacity x T seconds of a run. The ring is all
+        zeros yet: no reader is misled.
+        """
+        if not self.owner:
+            raise SharedStateError(f"only the loop that created {self.name!r} may prefault its ring")
+        self._ring.view(np.uint8)[:] = 0
+
     def heartbeat_age(self, now: float | None = None) -> float:
         """Seconds since the last beat (inf before the first)."""
         t, count = self.heartbeat()
@@ -388,8 +441,8 @@ class SharedState:
         """The cause of the latest e-stop request ("" before the first)."""
         return bytes(self._estop["cause"][0]).decode("utf-8", "replace")
 
-    def reader(self, start: Literal["oldest", "latest"] = "latest") -> RingReader:
-        """A :class:`RingReader` from the oldest record still held or from the next one written."""
+    def reader(self, start: Literal["oldest", "latest"] | int = "latest") -> RingReader:
+        """A :class:`RingReader` from the oldest record still held, the next one written, or an index."""
         return RingReader(self, start=start)
 
 
@@ -400,10 +453,27 @@ class RingReader:
     reader loses nothing while it stays less than ``capacity − 1`` records behind.
     """
 
-    def __init__(self, state: SharedState, *, start: Literal["oldest", "latest"] = "latest") -> None:
+    def __init__(self, state: SharedState, *, start: Literal["oldest", "latest"] | int = "latest") -> None:
+        """``start``: ``"oldest"`` record still held, ``"latest"`` (the next one written), or
+        an index (e.g. where a killed recorder stopped): records before the oldest one held
+        count as lost at the first :meth:`drain`.
+
+        Raises:
+            SharedStateError: an index beyond the records written so far.
+        """
         self._state = state
         written = state.written
-        self.next = max(0, written - state.capacity + 1) if start == "oldest" else written
+        if isinstance(start, (int, np.integer)) and not isinstance(start, bool):
+            if not 0 <= start <= written:
+                raise SharedStateError(f"reader start index {start} must be in [0, {written}] "
+                                       f"(records written by loop {state.name!r})")
+            self.next = int(start)
+        elif start == "oldest":
+            self.next = max(0, written - state.capacity + 1)
+        elif start == "latest":
+            self.next = written
+        else:
+            raise SharedStateError(f"reader start must be 'oldest', 'latest' or an index, got {start!r}")
         """Index of the next record to read."""
         self.lost = 0
         """Records overwritten before they were read."""

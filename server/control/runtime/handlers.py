@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from server.control.homing import HardStopHoming
 from server.control.link import commands
 from server.control.registry import create_controller, normalize_name
 from server.control.safety.supervisor import SafetyState
@@ -25,12 +26,12 @@ from server.control.trajectories.jog import JogLimiter
 from server.control.trajectories.sources import JogSource, SliderGoal
 from server.errors import HardwareError, Prs3Error
 from server.io.hardware import Lifecycle, Status
-from server.io.homing import HardStopHoming, home_at_known_pose, parked_sliders
+from server.io.homing import home_at_known_pose, parked_sliders
 
 if TYPE_CHECKING:
     from server.control.runtime.loop import ControlLoop
 
-__all__ = ["HANDLERS", "Answer", "Handler", "dispatch"]
+__all__ = ["Answer", "HANDLERS", "Handler", "dispatch"]
 
 log = logging.getLogger("prs3.loop")
 
@@ -39,7 +40,12 @@ Handler = Callable[["ControlLoop", Any], Answer]
 
 
 def dispatch(loop: ControlLoop, command: commands.Command) -> Answer:
-    """Carry out ``command`` on ``loop``; a :class:`Prs3Error` becomes the rejection's reason."""
+    """Carry out ``command`` on ``loop``; never raises.
+
+    A :class:`Prs3Error` becomes the rejection's reason; any other exception (a handler's
+    bug, a value no check foresaw) is logged with its traceback and answered "internal error
+    in <handler>: <type>: <message>", so that no command can end the loop process.
+    """
     handler = HANDLERS.get(type(command))
     if handler is None:
         return f"no handler for command {type(command).__name__} (kind {command.kind!r})"
@@ -47,6 +53,9 @@ def dispatch(loop: ControlLoop, command: commands.Command) -> Answer:
         return handler(loop, command)
     except Prs3Error as exc:
         return str(exc)
+    except Exception as exc:
+        log.exception("command %s: handler %s failed", command.kind, handler.__name__)
+        return f"internal error in {handler.__name__}: {type(exc).__name__}: {commands.show(str(exc))}"
 
 
 def _needs(loop: ControlLoop, *states: SafetyState, action: str) -> str:
@@ -57,15 +66,14 @@ def _needs(loop: ControlLoop, *states: SafetyState, action: str) -> str:
 
 
 def heartbeat(loop: ControlLoop, cmd: commands.Heartbeat) -> Answer:
-    """A sign of life (already counted by :meth:`ControlLoop.handle`)."""
+    """A sign of life of the operator's front end (the only command that counts as one)."""
+    loop.beat()
     return None
 
 
 def status(loop: ControlLoop, cmd: commands.StatusQuery) -> Answer:
-    """The loop's account of itself (:meth:`ControlLoop.status`) in the Ack."""
-    import json
-
-    return commands.Ack(cmd.id, cmd.kind, json.dumps(loop.status()))
+    """The loop's account of itself (:meth:`ControlLoop.status`, a typed LoopStatus)."""
+    return commands.StatusReply(cmd.id, cmd.kind, loop.status())
 
 
 def inject_fault(loop: ControlLoop, cmd: commands.InjectFault) -> Answer:
@@ -119,7 +127,7 @@ def home(loop: ControlLoop, cmd: commands.Home) -> Answer:
     decision = loop.supervisor.request(SafetyState.HOMING, t=loop.t, reason="hard-stop homing")
     if not decision:
         return decision.reason
-    loop.homing = HardStopHoming(loop.hw, loop.robot.params)
+    loop.homing = HardStopHoming(loop.robot.params)
     loop.follow_supervisor()
     return None
 
@@ -173,7 +181,7 @@ def select_controller(loop: ControlLoop, cmd: commands.SelectController) -> Answ
     key = normalize_name(cmd.name)
     if key not in loop.registry:
         return f"unknown controller {cmd.name!r} (valid: {', '.join(loop.controller_names)})"
-    new = create_controller(loop.registry[key], loop.model, loop.robot.params)
+    new = create_controller(loop.registry[key], loop.model, loop.robot.params, period=loop.period)
     if loop.supervisor.state is SafetyState.IDLE:
         loop.cycle.controller = new
         return None
@@ -183,7 +191,7 @@ def select_controller(loop: ControlLoop, cmd: commands.SelectController) -> Answ
 
 def set_gains(loop: ControlLoop, cmd: commands.SetGains) -> Answer:
     """New gains of the running law, ramped (InvalidGain names gain, unit and bound)."""
-    loop.cycle.controller.set_gains(cmd.as_dict())
+    loop.cycle.controller.set_gains(cmd.as_dict(), explain=False)  # judged off this thread by precheck
     return None
 
 
@@ -192,7 +200,7 @@ def jog(loop: ControlLoop, cmd: commands.Jog) -> Answer:
     sup = loop.supervisor
     if sup.state is SafetyState.RUNNING and isinstance(loop.source, JogSource):
         loop.source.request(cmd.rates, loop.t)
-        return None
+        return _limited(cmd, loop.source.limiter)
     why = _needs(loop, SafetyState.READY, action="jog")
     if why:
         return why
@@ -206,7 +214,17 @@ def jog(loop: ControlLoop, cmd: commands.Jog) -> Answer:
     if not decision:
         return decision.reason
     loop.source = source
-    return None
+    return _limited(cmd, source.limiter)
+
+
+def _limited(cmd: commands.Jog, limiter: JogLimiter) -> Answer:
+    """An Ack that says which jog rates were limited to the limiter's max_speed (None if none were)."""
+    names, units = ("heave", "roll", "pitch"), ("m/s", "rad/s", "rad/s")
+    over = [f"{n} {abs(r):.4g} {u} to {m:.4g} {u}" for n, u, r, m in zip(names, units, cmd.rates, limiter.max_speed)
+            if abs(r) > m]
+    if not over:
+        return None
+    return commands.Ack(cmd.id, cmd.kind, f"jog rates limited to max_speed: {', '.join(over)}")
 
 
 def run_trajectory(loop: ControlLoop, cmd: commands.RunTrajectory) -> Answer:

@@ -2,10 +2,12 @@
 
 Every period T (absolute deadlines, :class:`~server.control.runtime.timing.PeriodicTimer`)::
 
+    shm e-stop word                     changed since the last period: latch the e-stop first
     hw.read(t, dt)                      encoders -> sliders
     source.step(t, dt)                  reference (hold, jog, trajectory, park move)
-    cycle.step(t, dt, sliders, ref)     FK, velocity, control law -> volts   (as runner.py)
-    supervisor.update(...); gate()      limits; 0 V the same cycle one breaks
+    cycle.step(t, dt, sliders, ref)     FK, velocity, law -> forces + saturation -> volts (as runner.py;
+                                        hard-stop homing is such a law too, server.control.homing)
+    supervisor.update(...); gate()      limits (saturation from the law's flags); 0 V the same cycle one breaks
     hw.set_command(); hw.write(t, dt)   volts -> DAC
     shm.publish(...)                    snapshot + history record
     commands.drain(handle)              between cycles: Ack or Reject each
@@ -14,6 +16,18 @@ Every period T (absolute deadlines, :class:`~server.control.runtime.timing.Perio
 the cycle runs as usual, safety checks included. The loop never waits on the front end: if
 no heartbeat arrives for ``heartbeat_timeout`` while the amplifiers are on, it parks the
 platform (a slow slider-space move to the parked pose, then amplifiers off).
+
+Stops (IEC 60204-1, ``[safety]`` of the robot file). Category 0: 0 V, amplifiers off and
+brakes engaged at once. Category 1 (:attr:`Supervisor.braking`): the state is latched at
+once, but the drives stay on while a :class:`BrakingSource` brings each slider from its
+measured height and speed to rest at ``braking_deceleration``; at rest the brakes engage
+under power, and after ``brake_engage_time`` the power goes off (at once without brakes).
+``max_braking_time`` bounds it all. After enable, a timed move waits until the brakes have
+let go (``brake_release_time``). The braking reference is followed by the law in charge;
+if that law is what failed (an exception, or a fault naming the law: :data:`_LAW_CAUSES`),
+by a fresh PD + gravity law with its default gains instead, the most robust law here (no
+model of inertia or friction needed beyond G, no state beyond the measurement). If that one
+fails too, or a category-0 limit breaks, the stop becomes category 0 at once.
 
 :meth:`ControlLoop.run_for` steps cycles on a fake clock (tests, deterministic);
 :meth:`ControlLoop.run` holds the wall-clock period; :mod:`server.control.runtime.process` runs it as a
@@ -34,27 +48,37 @@ import numpy as np
 from server.control.controller import JointReference
 from server.control.link import commands
 from server.control.runtime import handlers
-from server.control.cycle import ControlCycle
+from server.control.cycle import ControlCycle, ControlOutput
+from server.control.homing import HardStopHoming, HomingStatus
 from server.control.safety.limits import Limits
+from server.control.safety.plan_check import check_plan_grid, check_plan_samples
+from server.control.trajectories.braking import BrakingSource
 from server.control.trajectories.jog import JogLimiter, pose_code_function
 from server.control.trajectories.sources import (HoldSource, JogSource, PlannedTrajectory, PlaybackSource, ReferenceSource,
                                        SliderGoal, SliderMove)
 from server.control.registry import available_controllers, create_controller
 from server.control.runtime.realtime import numba_cache_counts, resident_memory
 from server.control.safety.supervisor import OUTPUT_STATES, SafetyEvent, SafetyState, Supervisor
+from server.control.link.plan_shm import read_plan
 from server.control.link.shm import SharedState
+from server.control.link.status import LoopStatus, MemoryUse, NumbaCounts, StartupReport, TimingReport
 from server.control.link.options import LoopOptions
 from server.control.runtime.timing import PeriodicTimer, TimingStats
 from server.control.trajectories import JointTrajectory, plan
 from server.errors import HardwareError, Prs3Error
 from server.io.hardware import HardwareInterface, Lifecycle, Status
-from server.io.homing import HardStopHoming, HomingStatus, parked_sliders
+from server.io.homing import parked_sliders
 from server.model.robot import Robot
 
 __all__ = ["ControlLoop"]
 
 log = logging.getLogger("prs3.loop")
 S = SafetyState
+
+_LAW_CAUSES = frozenset({"estimation", "instability", "saturation_time", "slider_speed"})
+"""Latch causes that blame the law in charge: a category-1 stop then brakes with the fallback law."""
+_FALLBACK_LAW = "pd-g"
+"""Law of a category-1 stop when the one in charge failed (PD + gravity, default gains)."""
 
 
 class ControlLoop:
@@ -75,6 +99,7 @@ class ControlLoop:
         self.options = o = options or LoopOptions()
         self.robot, self.hw, self.shm, self.commands = robot, hardware, shm, commands
         params = robot.params
+        o.check_robot(params)
         self.period = float(o.period or params.control.period)
         self.model = model if model is not None else robot.dynamics
         lim = Limits.from_params(params)
@@ -82,13 +107,21 @@ class ControlLoop:
         # A slider resting on its stop reads a little past it (stop compliance, stiction): the
         # hard-stroke bound allows stop_tolerance, else a parked robot would e-stop itself.
         self.limits = replace(lim, hard_stroke=(lo - o.stop_tolerance, hi + o.stop_tolerance))
-        self.supervisor = Supervisor(self.limits, on_event=self._on_event)
+        safety = params.safety
+        self.supervisor = Supervisor(self.limits, estop_category=safety.estop_category,
+                                     fault_category=safety.fault_category, on_event=self._on_event)
+        self._estop_seen = shm.estop_requests() if shm is not None else 0
+        self._braking: _Braking | None = None
         self.registry = available_controllers(o.controller_files)
         self.controller_names = list(self.registry)
         self._checked: weakref.WeakValueDictionary[int, JointTrajectory] = weakref.WeakValueDictionary()
         """Plans that :meth:`precheck` checked in this process, by id (a sender cannot mark one)."""
-        controller = create_controller(o.controller, self.model, params, o.gains, files=o.controller_files)
+        controller = create_controller(o.controller, self.model, params, o.gains, files=o.controller_files,
+                                       period=self.period)
         self.cycle = ControlCycle(robot, controller)
+        self._fallback = ControlCycle(robot, create_controller(_FALLBACK_LAW, self.model, params,
+                                                                              period=self.period))
+        """The category-1 stop's law when the one in charge failed (built now: no work in a stop)."""
         self._code = pose_code_function(params)
         self.source: ReferenceSource = HoldSource(parked_sliders(params))
         self.homing: HardStopHoming | None = None
@@ -130,12 +163,15 @@ class ControlLoop:
         ref = JointReference.hold(home)
         for cls in self.registry.values():
             try:
-                law = create_controller(cls, self.model, self.robot.params)
+                law = create_controller(cls, self.model, self.robot.params, period=self.period)
             except Prs3Error:  # a plug-in that cannot be built with defaults: built on demand
                 continue
             cycle.controller = law
             law.reset()
             cycle.step(0.0, self.period, home, ref)
+        self._fallback.reset(home)
+        self._fallback.step(0.0, self.period, home, BrakingSource(home, (0.01, -0.01, 0.0), 1.0, 0.0).step(
+            self.period, self.period))
         self._code(*self.robot.params.workspace.heave_range[:1], 0.0, 0.0)
         # the jog path (IK + the exact velocity problem at the jogged pose) once, at home
         fk = self.robot.forward_kinematics(home)
@@ -181,6 +217,11 @@ class ControlLoop:
         stages = self.timing.stages
         hw, sup = self.hw, self.supervisor
         c0 = clock()
+        shm = self.shm
+        if shm is not None and shm.estop_requests() != self._estop_seen:  # before anything else runs
+            self._estop_seen = shm.estop_requests()
+            cause = shm.estop_cause() or "operator"
+            self.estop(cause, f"e-stop by {cause} (shared-memory e-stop word)")
         read_ok = hw.read(t, dt) is Status.OK
         if not read_ok:
             self._hardware_failed(t, hw.last_error or "read failed")
@@ -188,17 +229,23 @@ class ControlLoop:
         sliders = hw.positions
         state = sup.state
         volts, reference, pose_code = self._zeros, None, None
+        saturated = None
         failure = ""
         est_ns = law_ns = 0
         if state is S.HOMING and self.homing is not None and read_ok:
-            volts = self._homing_step(t, dt)
-        elif read_ok and sup.homed:
+            homing_out = self._homing_step(self.homing, t, dt, sliders)
+            volts, saturated, self._forces = homing_out.volts, homing_out.saturated, homing_out.forces
+        elif read_ok and (sup.homed or sup.braking):
             try:
-                if state in OUTPUT_STATES:
+                if state in OUTPUT_STATES or sup.braking:
+                    if not hw.brakes_engaged and not hw.brakes_settled:
+                        self._wait_for_brakes(dt)
                     ref = self.source.step(t, dt)
-                    res = self.cycle.step(t, dt, sliders.copy(), ref)
+                    brake = self._braking
+                    cycle = self._fallback if brake is not None and brake.fallback else self.cycle
+                    res = cycle.step(t, dt, sliders.copy(), ref)
                     est_ns, law_ns = res.estimate_ns, res.control_ns
-                    volts, js = res.output.volts, res.state
+                    volts, saturated, js = res.output.volts, res.output.saturated, res.state
                     self._forces = res.output.forces
                     reference = ref.position
                     self._ref = ref.position
@@ -215,13 +262,19 @@ class ControlLoop:
                     pose_code = self._code(p.heave, p.roll, p.pitch)
             except Exception as exc:  # FK on a glitched reading, a plug-in law's bug: fault, never crash
                 failure = f"{type(exc).__name__}: {exc}"
-                volts = self._zeros
+                volts, saturated = self._zeros, None
         c2 = clock()
         self._volts = volts
-        violation = sup.update(t, dt, sliders, self._speeds, volts, count_step=hw.max_count_step,
+        violation = sup.update(t, dt, sliders, self._speeds, volts, saturated=saturated, count_step=hw.max_count_step,
                                reference=reference, pose_code=pose_code)
         if failure and violation is None:
-            sup.fault("estimation", f"state estimation or control law failed: {failure}", t=t)
+            if self._braking is not None:
+                self._law_failed_braking(t, failure)
+            else:
+                sup.fault("estimation", f"state estimation or control law failed: {failure}", t=t)
+        self._sync_braking(t)
+        if self._braking is not None:
+            self._braking_progress(t)
         out = sup.gate(volts)
         hw.set_command(out)
         if state is not sup.state and self.homing is not None and sup.state is not S.HOMING:
@@ -230,6 +283,7 @@ class ControlLoop:
         c3 = clock()
         if hw.write(t, dt) is Status.ERROR:
             self._hardware_failed(t, hw.last_error or "write failed")
+            out = sup.gate(out)  # nothing reached the card: the record says 0 V, as the latch gates
         elif read_ok:
             sup.release("hardware")
         self._follow(t)
@@ -258,20 +312,84 @@ class ControlLoop:
         self._compute = (c5 - c0) * 1e-9
 
     # -- per-cycle helpers -------------------------------------------------------------------
-    def _homing_step(self, t: float, dt: float) -> np.ndarray:
-        homing = self.homing
-        status = homing.step(t, dt)
+    def _wait_for_brakes(self, dt: float) -> None:
+        """The brakes are still letting go (brake_release_time after enable): a timed move that
+        started meanwhile waits for them, its start time t0 pushed on by the period, so the
+        drive never pulls against a gripping brake (the law holds the start meanwhile)."""
+        src = self.source
+        t0 = getattr(src, "t0", None)
+        if t0 is not None:
+            src.t0 = t0 + dt  # type: ignore[attr-defined]
+
+    def _sync_braking(self, t: float) -> None:
+        """Start the braking reference when the supervisor began a category-1 stop; forget it
+        when the stop ended (the output is cut by the gate and _follow in this same cycle)."""
+        sup = self.supervisor
+        if sup.braking and self._braking is None:
+            self._start_braking(t)
+        elif not sup.braking and self._braking is not None:
+            self._braking = None
+
+    def _start_braking(self, t: float) -> None:
+        sup, hw = self.supervisor, self.hw
+        sliders = hw.positions.copy()
+        fallback = sup.cause in _LAW_CAUSES
+        self.source = source = BrakingSource(sliders, self._speeds, self.robot.params.safety.braking_deceleration, t)
+        if fallback:
+            self._fallback.reset(sliders)
+        self._braking = _Braking(t0=t, fallback=fallback)
+        log.warning("category-1 stop (%s): braking to rest in %.3g s with %s", sup.cause, source.stop_time,
+                    f"the fallback law {_FALLBACK_LAW}" if fallback else f"the law {self.cycle.controller.name}")
+
+    def _law_failed_braking(self, t: float, failure: str) -> None:
+        brake, sup = self._braking, self.supervisor
+        if brake is not None and not brake.fallback:
+            brake.fallback = True  # this period's 0 V, then the fallback law from the next one
+            self._fallback.reset(self.hw.positions.copy())
+            log.warning("law failed while braking (%s): braking on with %s", failure, _FALLBACK_LAW)
+        else:
+            sup.end_braking(f"the braking law failed too: {failure}", t=t)
+
+    def _braking_progress(self, t: float) -> None:
+        """At rest: brakes on (under power), then power off once they hold; or time is up."""
+        brake, sup, hw = self._braking, self.supervisor, self.hw
+        sf = self.robot.params.safety
+        if brake is None:
+            return
+        if t - brake.t0 > sf.max_braking_time:
+            sup.end_braking(f"max_braking_time {sf.max_braking_time:g} s passed before rest", t=t)
+        elif brake.brakes_at is None:
+            s = self._speeds
+            rest = sf.rest_speed
+            if self.source.done and abs(s[0]) < rest and abs(s[1]) < rest and abs(s[2]) < rest:
+                if not hw.params.hardware.holding_brakes:
+                    sup.end_braking(f"at rest after {t - brake.t0:.3g} s", t=t)
+                else:
+                    try:
+                        hw.engage_brakes()
+                    except HardwareError as exc:
+                        sup.end_braking(f"brakes could not be engaged: {exc}", t=t)
+                    else:
+                        brake.brakes_at = t
+        elif hw.brakes_settled:
+            sup.end_braking(f"at rest after {brake.brakes_at - brake.t0:.3g} s, brakes holding", t=t)
+        self._sync_braking(t)
+
+    def _homing_step(self, homing: HardStopHoming, t: float, dt: float, sliders: np.ndarray) -> ControlOutput:
+        """The homing law's forces as volts (the cycle's one conversion); on DONE the offsets."""
+        out = self.cycle.command(homing.step(t, dt, sliders))
+        status = homing.status
         self._speeds = np.array(homing.speeds)
-        volts = self.hw.command
         if status is HomingStatus.DONE:
             self.homing = None
+            self.hw.home_to(np.full(3, homing.stop_position))
             self.supervisor.set_homed(True)
             self.cycle.reset(self.hw.positions.copy())
             self.supervisor.request(S.IDLE, t=t, reason="homed at the hard stops")
         elif status is HomingStatus.FAILED:
             self.homing = None
             self.supervisor.fault("homing", homing.reason, t=t)
-        return volts
+        return out
 
     def _hardware_failed(self, t: float, message: str) -> None:
         sup = self.supervisor
@@ -310,7 +428,7 @@ class ControlLoop:
 
     def _heartbeat_check(self, t: float) -> None:
         if self.shm is not None:
-            count = self.shm._hb["count"][0]
+            count = self.shm.beat_count()
             if count != self._beats_seen:
                 self._beats_seen = count
                 self._last_beat_t = t
@@ -331,7 +449,7 @@ class ControlLoop:
         sat = self.cycle.last.output.saturated if self.cycle.last is not None else (False, False, False)
         flags = (1 if sat[0] else 0) | (2 if sat[1] else 0) | (4 if sat[2] else 0) | (128 if overrun else 0)
         shm.publish(t=t, period=dt, compute=getattr(self, "_compute", 0.0), late=late, slider_ref=self._ref,
-                    pose_ref=self.source.pose, sliders=self.hw.positions, slider_vel=self._speeds, pose=self._pose,
+                    pose_ref=self.source.pose, sliders=self.hw.positions, slider_velocity=self._speeds, pose=self._pose,
                     forces=self._forces, volts=volts, overruns=self.timing.overruns, controller=self.controller_id,
                     state=self.supervisor.state.code, flags=flags)
 
@@ -351,40 +469,47 @@ class ControlLoop:
 
     # -- commands (carried out by server.control.runtime.handlers, dispatched on type) ---------------
     def handle(self, command: commands.Command) -> commands.Reply | str | None:
-        """Carry out one command between cycles: None/Ack (accepted) or the reason of a rejection."""
-        self.beat()  # any command is a sign of life
+        """Carry out one command between cycles: None/Ack (accepted) or the reason of a rejection.
+
+        Only a Heartbeat (and the shared-memory beat) is a sign of life: a viewer's status
+        queries must not keep the loop from parking when the operator's front end died.
+        """
         return handlers.dispatch(self, command)
 
     def submit(self, command: commands.Command) -> commands.Reply:
-        """Handle ``command`` now and answer it like the queue would (in-process use, tests)."""
-        checked = command if isinstance(command, commands.SetGains) else commands.check(command)
+        """Handle ``command`` now and answer it like the socket would (in-process use, tests): checked,
+        prechecked (plans, gains) and handled on this thread."""
+        checked = commands.check(command)
+        if isinstance(checked, commands.Reject):
+            return checked
+        checked = self.precheck(checked, plan_here=True)
         if isinstance(checked, commands.Reject):
             return checked
         answer = self.handle(checked)
         if answer is None:
-            return commands.Ack(command.id, command.kind)
+            return commands.Ack(checked.id, checked.kind)
         if isinstance(answer, str):
-            return commands.Reject(command.id, command.kind, answer)
+            return commands.Reject(checked.id, checked.kind, answer)
         return answer
 
-    def status(self) -> dict[str, Any]:
-        """State, cause, controller, gains, settings and the timing summary (JSON-able).
+    def status(self) -> LoopStatus:
+        """State, cause, controller, gains, settings and the timing summary (a typed value).
 
         ``controllers`` lists the law names by the id the history records carry (their
         ``controller`` field); ``states`` the safety states by their ``state`` code.
         """
-        ctl = self.cycle.controller
-        memory = resident_memory()
-        return {"state": self.supervisor.state.value, "cause": self.supervisor.cause, "homed": self.supervisor.homed,
-                "controller": ctl.name, "gains": {k: v.tolist() for k, v in ctl.gains.items()},
-                "controllers": list(self.controller_names), "states": [s.value for s in SafetyState],
-                "robot_file": self.options.robot_file, "model_file": self.options.model_file,
-                "backend": self.robot.params.hardware.backend,
-                "source": self.source.name, "hardware": self.hw.state.value, "hardware_error": self.hw.last_error,
-                "period": self.period, "t": self.t, "startup": self.startup, "rss_mb": memory["rss"], "memory_mb": memory,
-                "numba": dict(zip(("cache_hits", "compiled"), numba_cache_counts())),
-                "timing": {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                           for k, v in self.timing.summary().items()}}
+        ctl, o = self.cycle.controller, self.options
+        hits, compiled = numba_cache_counts()
+        return LoopStatus(
+            state=self.supervisor.state, cause=str(self.supervisor.cause or ""), homed=bool(self.supervisor.homed),
+            controller=ctl.name, gains={k: tuple(float(x) for x in np.ravel(v)) for k, v in ctl.gains.items()},
+            controllers=tuple(self.controller_names), states=tuple(s.value for s in SafetyState),
+            robot_file=None if o.robot_file is None else str(o.robot_file),
+            model_file=None if o.model_file is None else str(o.model_file),
+            backend=str(self.robot.params.hardware.backend), source=str(self.source.name),
+            hardware=str(self.hw.state.value), hardware_error=str(self.hw.last_error or ""), period=self.period,
+            t=self.t, startup=StartupReport.from_dict(self.startup), memory=MemoryUse.from_dict(resident_memory()),
+            numba=NumbaCounts(hits, compiled), timing=TimingReport.from_summary(self.timing.summary()))
 
     # -- what the command handlers use -------------------------------------------------------------
     @property
@@ -435,11 +560,20 @@ class ControlLoop:
         self.source = SliderMove(start, self.park_goal, t, max_speed=o.park_speed, max_accel=o.park_accel)
         return None
 
-    def estop(self, cause: str, message: str = "") -> None:
-        """Latch the e-stop now: 0 V and amplifiers off at once, homing aborted."""
-        self.supervisor.estop(cause, message or f"e-stop by {cause}", t=self.t)
-        self.hw.set_command(self._zeros)
-        self._follow(self.t)  # amplifiers off now, not next cycle
+    def estop(self, cause: str, message: str = "", *, category: int | None = None) -> None:
+        """Latch the e-stop now, homing aborted.
+
+        Category 0 (``category=0``, or ``safety.estop_category = 0``, or a state that cannot
+        brake): 0 V, amplifiers off and brakes engaged at once. Category 1: the braking
+        reference starts now; the output stays on until the robot is at rest (see the module
+        docstring). An e-stop during a category-1 stop keeps braking unless ``category=0``.
+        """
+        sup = self.supervisor
+        sup.estop(cause, message or f"e-stop by {cause}", t=self.t, category=category)
+        self._sync_braking(self.t)
+        if not sup.braking:
+            self.hw.set_command(self._zeros)
+            self._follow(self.t)  # amplifiers off now, not next cycle
         if self.homing is not None:
             self.homing.abort("e-stop")
             self.homing = None
@@ -457,30 +591,58 @@ class ControlLoop:
         self.source = PlaybackSource(joint, self.t)
         return None
 
-    def precheck(self, item: Any) -> Any:
+    def precheck(self, item: Any, *, plan_here: bool = False) -> Any:
         """The long part of a trajectory command, done before it reaches the loop's thread.
 
-        Called by the command server's receiving thread (:attr:`CommandServer.precheck`):
-        every sample of a planned trajectory is checked there (its grid, finite numbers, soft
-        stroke, slider speed: a 10-minute plan takes tens of ms, longer than the hardware
-        watchdog allows a period). The loop then checks only what depends on the moment
+        Called by the command server's plans thread (:attr:`CommandServer.precheck`). A
+        plan in shared memory (``RunTrajectory.plan``) is copied into this process and every
+        sample checked there, chunk by chunk (:func:`~server.control.link.plan_shm.read_plan`
+        with :meth:`check_plan`: grid, finite numbers, soft stroke, slider speed; a 10-minute
+        plan takes tens of ms, longer than the hardware watchdog allows a period), and the
+        command comes back carrying the checked copy. A slider-space goal comes back as the
+        trajectory the handler plays. The loop then checks only what depends on the moment
         (state, start next to the current reference). A task trajectory that is not planned
-        yet is refused: planning a long one takes seconds of CPU, and the receiving threads run
+        yet is refused: planning a long one takes seconds of CPU, and the command threads run
         at a real-time priority on the loop's CPU, where that much would have the kernel
         throttle every real-time thread on it, the loop included (``sched_rt_runtime_us``).
-        :meth:`LoopClient.run_trajectory` plans on the front end. Other commands pass
-        unchanged. Returns the command or a Reject.
+        :meth:`LoopClient.run_trajectory` plans on the front end (``plan_here``: plan it on
+        this thread, for in-process use by :meth:`submit`). A gain change is judged against the
+        stability bound here (a refusal searches the largest safe value: about a millisecond);
+        the handler then applies it with the bounded-time check. Other commands pass unchanged.
+        Returns the command or a Reject.
         """
+        if isinstance(item, commands.SetGains):
+            try:  # the stability bound's refusal searches the largest safe value: ~1 ms, not here in a period
+                self.cycle.controller.check_gains(item.as_dict())
+            except Prs3Error as exc:
+                return commands.Reject(item.id, item.kind, str(exc))
+            return item
         if not isinstance(item, commands.RunTrajectory):
             return item
         checked = commands.check(item)
-        if isinstance(checked, commands.Reject) or isinstance(item.trajectory, SliderGoal):
+        if isinstance(checked, commands.Reject):
             return checked
-        if not isinstance(item.trajectory, (PlannedTrajectory, JointTrajectory)):
+        if item.goal is not None:
+            return replace(item, trajectory=item.goal, goal=None)
+        if item.plan:
+            try:
+                joint = read_plan(item.plan, check=self.check_plan)
+            except Prs3Error as exc:
+                return commands.Reject(item.id, item.kind, str(exc))
+            self._checked[id(joint)] = joint
+            return replace(item, trajectory=PlannedTrajectory(joint, item.description), plan="")
+        if isinstance(item.trajectory, SliderGoal):
+            return checked
+        if not plan_here and not isinstance(item.trajectory, (PlannedTrajectory, JointTrajectory)):
             return commands.Reject(item.id, item.kind, f"trajectory {type(item.trajectory).__name__} is not planned: the loop "
                             "takes planned trajectories only (LoopClient.run_trajectory plans and checks one on the "
                             "front end, then sends it)")
-        joint = self._joint_of(item.trajectory)
+        try:
+            joint = self._joint_of(item.trajectory)
+        except Prs3Error as exc:  # TrajectoryError names time, pose and limit
+            return commands.Reject(item.id, item.kind, str(exc))
+        except Exception as exc:  # noqa: BLE001 - an in-process object that is no trajectory: refused, not raised
+            return commands.Reject(item.id, item.kind, f"trajectory could not be planned: {type(exc).__name__}: {exc}")
         why = self.check_plan(joint)
         if why:
             return commands.Reject(item.id, item.kind, why)
@@ -510,19 +672,11 @@ class ControlLoop:
         return None
 
     def check_plan(self, joint: JointTrajectory) -> str:
-        """A planned trajectory the loop may play: its grid, its numbers, stroke and speed."""
-        if abs(joint.period - self.period) > 1e-12:
-            return f"trajectory planned at period {joint.period:g} s; the loop runs at {self.period:g} s"
-        q = joint.position
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(joint.velocity))):
-            return "trajectory has non-finite slider references"
-        lo, hi = self.limits.soft_stroke
-        if q.min() < lo or q.max() > hi:
-            return f"trajectory leaves the soft stroke [{lo:g}, {hi:g}] m (slider references {q.min():.4g}..{q.max():.4g} m)"
-        vmax = float(np.abs(joint.velocity).max())
-        if vmax > self.limits.max_slider_speed:
-            return f"trajectory slider speed {vmax:.4g} m/s exceeds {self.limits.max_slider_speed:.4g} m/s"
-        return ""
+        """A planned trajectory the loop may play: its grid, and every sample
+        (:func:`~server.control.safety.plan_check.check_plan_samples`: finite, soft stroke,
+        slider speed and acceleration, derivatives consistent with the positions)."""
+        return check_plan_grid(joint.period, self.period) or check_plan_samples(
+            joint.position, joint.velocity, joint.acceleration, period=self.period, limits=self.limits)
 
     def check_start(self, joint: JointTrajectory) -> str:
         """The trajectory starts at the current reference (within the tolerance)."""
@@ -535,3 +689,15 @@ class ControlLoop:
         return ""
 
 
+class _Braking:
+    """The loop's side of a category-1 stop in progress."""
+
+    __slots__ = ("brakes_at", "fallback", "t0")
+
+    def __init__(self, *, t0: float, fallback: bool) -> None:
+        self.t0 = t0
+        """When the stop began [s]."""
+        self.fallback = fallback
+        """The fallback law follows the braking reference (the law in charge failed)."""
+        self.brakes_at: float | None = None
+        """When the brakes were commanded on at rest [s] (None: still braking)."""

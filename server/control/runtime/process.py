@@ -3,7 +3,9 @@
 :func:`main` (``python -m server.control.runtime.process``, started by
 :class:`~server.control.link.launcher.LoopProcess`) turns transparent huge pages off for the
 process before the big imports; :func:`serve` builds the loop, primes numba's cache in a
-throw-away fork, applies the real-time settings and runs until SIGTERM/SIGINT.
+throw-away fork, starts the guardian that makes the outputs safe if this process dies
+(:mod:`server.control.runtime.guardian`), applies the real-time settings and runs until
+SIGTERM/SIGINT.
 """
 
 
@@ -17,9 +19,10 @@ import sys
 import time
 from typing import Any
 
-import numpy as np
 
+from server.control.link import commands
 from server.control.link.options import LoopOptions
+from server.control.runtime.guardian import start_guardian
 from server.control.runtime.loop import ControlLoop
 from server.control.runtime.timing import TimingStats
 from server.control.runtime.realtime import (disable_transparent_hugepages, numba_cache_counts, release_code_pages,
@@ -27,6 +30,7 @@ from server.control.runtime.realtime import (disable_transparent_hugepages, numb
 from server.control.link.shm import SharedState
 from server.errors import Prs3Error, SharedStateError
 from server.io.hardware import HardwareInterface
+from server.io.sim_card import card_name
 from server.model.robot import Robot
 
 __all__ = ["main", "serve"]
@@ -88,7 +92,8 @@ def _prime_cache(options: LoopOptions, backend: str) -> None:
         log.warning("numba cache priming process exited with %d; the loop builds on its own", code)
 
 
-def _build(options: LoopOptions) -> tuple[Robot, HardwareInterface, Any]:
+def _build(options: LoopOptions, *, card: str | None = None) -> tuple[Robot, HardwareInterface, Any]:
+    """Robot, backend and model of ``options``; ``card``: the sim backend's shared card block."""
     from server.io.homing import parked_sliders as parked
     from server.model import load_robot
 
@@ -106,19 +111,34 @@ def _build(options: LoopOptions) -> tuple[Robot, HardwareInterface, Any]:
         from server.io.sim import SimHardware
 
         start = options.sim_start if options.sim_start is not None else parked(robot.params)
-        hw = SimHardware(robot.params, seed=options.sim_seed, start=start, **options.sim_options)
+        hw = SimHardware(robot.params, seed=options.sim_seed, start=start, card=card, **options.sim_options)
     return robot, hw, model
 
 
-def _prefault(shm: SharedState) -> None:
-    """Touch every page of the history ring now (it is all zeros yet: no reader is misled).
+def _refuse_if_running(name: str) -> None:
+    """One loop per name: raise if a live process owns the shared state ``name`` (a block
+    left by a dead one is replaced later, by :meth:`SharedState.create`).
 
-    Otherwise the ring's pages become resident one by one as the writer first reaches them
-    (capacity x 216 B, 6.75 MB by default): page faults inside the loop's periods and a
-    resident size that climbs for the first capacity x T seconds of a run.
+    Raises:
+        SharedStateError: "loop 'x' already runs as pid N".
     """
-    ring = shm._ring  # the block's own numpy view of the ring
-    ring.view(np.uint8)[:] = 0
+    try:
+        state = SharedState.attach(name)
+    except SharedStateError:
+        return  # no block, or a foreign one: create() decides
+    try:
+        pid = state.owner_pid
+    finally:
+        state.close()
+    if pid == os.getpid():
+        return
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return
+    except PermissionError:
+        pass
+    raise SharedStateError(f"loop {name!r} already runs as pid {pid}")
 
 
 def serve(options: LoopOptions, *, ready: Any = None) -> int:
@@ -134,19 +154,33 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     from server.model.params import load_params
 
+    _refuse_if_running(options.name)  # before anything is created: never touch a live loop's block or socket
     params = load_params(options.robot_file)  # a bad robot file is one error line, before anything else
     if options.prime_cache:
         _prime_cache(options, params.hardware.backend)
-    robot, hw, model = _build(options)
-    shm = SharedState.create(options.name, capacity=options.capacity, replace=options.replace_stale)
-    _prefault(shm)
+    robot, hw, model = _build(options, card=card_name(options.name))
+    # The socket first: it refuses to start while a loop of this name answers on it, before
+    # the shared block of that loop is touched.
     server = CommandServer(options.name)
+    try:
+        shm = SharedState.create(options.name, capacity=options.capacity, replace=options.replace_stale)
+    except BaseException:
+        server.close()
+        raise
+    server.state = shm  # an EStop frame writes the block's e-stop word at once
+    shm.prefault()
     loop = ControlLoop(robot, hw, options, shm=shm, commands=server, model=model)
-    server.precheck = loop.precheck  # plans and whole-trajectory checks in the receiving threads
+    server.precheck = loop.precheck  # plans copied and checked on the server's plans thread
+    server.slow_types = (commands.RunTrajectory, commands.SetGains)  # gains: the stability check
     signal.signal(signal.SIGTERM, loop.request_stop)
     signal.signal(signal.SIGINT, loop.request_stop)
+    guardian = None
     try:
         loop.start()
+        # Before the loop runs and before anything real-time: it makes the outputs safe if
+        # this process dies (server.control.runtime.guardian).
+        guardian = start_guardian(backend=params.hardware.backend, robot_file=options.robot_file,
+                                  card=card_name(options.name))
         loop.warm_up()
         released = release_code_pages()  # start-up's code (LLVM linking the kernels) leaves
         loop.warm_up()
@@ -154,7 +188,9 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
         log.info("start-up code pages released: %.1f MB", released)
         loop.timing = TimingStats()
         hits, compiled = numba_cache_counts()
-        loop.startup = {"numba_cache_hits": hits, "numba_compiled": compiled, "rss_mb_warm": resident_memory()["rss"]}
+        warm = resident_memory()
+        loop.startup = {"numba_cache_hits": hits, "numba_compiled": compiled, "rss_mb_warm": warm["rss"],
+                        "anon_mb_warm": warm["anon"]}
         (log.warning if compiled else log.info)(
             "numba: %d kernel(s) loaded from the disk cache, %d compiled in this process; resident %.1f MB",
             hits, compiled, loop.startup["rss_mb_warm"])
@@ -170,12 +206,15 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
                 # default): the longest the loop waits on a command thread running Python code.
                 sys.setswitchinterval(2e-4)
         log.info("control loop %r running at %g Hz (pid %d)", options.name, 1.0 / loop.period, os.getpid())
+        guardian.wait_ready()
         if ready is not None:
             ready.set()
         loop.run()
         log.info("control loop %r stopping: %s", options.name, loop.timing.summary())
     finally:
         loop.shutdown()
+        if guardian is not None:
+            guardian.release()  # everything is safe already: it leaves the outputs alone and exits
         server.close()
         shm.close()
     return 0

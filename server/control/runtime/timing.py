@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from server.errors import ConfigError
+
 __all__ = ["Histogram", "PeriodicTimer", "STAGES", "TimingStats", "TimingSummary", "Wakeup", "percentile_of"]
 
 
@@ -140,7 +142,7 @@ class PeriodicTimer:
 
     def __init__(self, period: float, *, spin: float = 2e-4, clock=time.perf_counter) -> None:
         if not (math.isfinite(period) and period > 0.0):
-            raise ValueError(f"period must be finite and > 0 [s], got {period!r}")
+            raise ConfigError(f"period must be finite and > 0 [s], got {period!r}")
         self.period = float(period)
         self.spin = float(spin)
         self._clock = clock

@@ -10,9 +10,18 @@ homing    a homing procedure sets the encoder offsets                     on
 ready     homed, amplifiers on, holding the pose                          on
 running   a controller follows a trajectory or a jog                      on
 parking   moving to the parked pose at the bottom of the stroke          on
-fault     a limit or the hardware failed; waits for reset()               0 V, off
-estop     latched emergency stop; waits for the cause to clear + reset()  0 V, off
+fault     a limit or the hardware failed; waits for reset()               0 V, off (1)
+estop     latched emergency stop; waits for the cause to clear + reset()  0 V, off (1)
 ========  ==============================================================  =========
+
+(1) Stop categories (IEC 60204-1): a latch in category 0 cuts the output at once; in category
+1 (:attr:`Supervisor.braking`) the state is latched all the same (commands refused, reset
+needed) but the output stays on while the loop brakes the robot to rest, until the loop calls
+:meth:`Supervisor.end_braking` (at rest and brakes engaged, or the braking time is up). The
+category of a latch is the configured one (``estop_category``, ``fault_category``) when it
+comes from ready, running or parking with homed encoders, and 0 otherwise or for a cause in
+:data:`CATEGORY_0_CAUSES`. While braking, only the limits in :data:`CATEGORY_0_CAUSES` are
+checked, and each switches to category 0 at once, as does an e-stop with ``category=0``.
 
 :data:`TRANSITIONS` is the table of allowed moves; :meth:`Supervisor.request` refuses any
 other (with the reason). ``fault`` is entered through a broken limit or :meth:`fault`,
@@ -20,6 +29,10 @@ other (with the reason). ``fault`` is entered through a broken limit or :meth:`f
 estop itself, which re-latches). Both are left only by :meth:`reset`, which is refused while
 the last cycle still broke a limit or a held cause (:meth:`hold`, e.g. an e-stop input or
 an unconfigured card) is active.
+
+With the output off (idle, or a latched state not braking) a slider below the lower hard
+stroke latches nothing: an unpowered platform lands on its lower stops, and the stops'
+compliance lets it read past them for a moment; reset is refused until it reads within.
 
 Reset rule: reset always leads to ``idle`` (amplifiers stay off until the operator enables
 them). The homing is kept unless the latched cause makes the positions doubtful
@@ -29,9 +42,10 @@ ready.
 
 The loop each cycle, after the control law::
 
-    violation = supervisor.update(t, dt, sliders, speeds, volts, count_step=hw.max_count_step,
-                                  reference=s_ref, pose_code=code)
-    hw.set_command(supervisor.gate(volts))   # 0 V the same cycle a limit breaks
+    out = cycle.step(t, dt, sliders, ref)   # the law's forces + saturation flags -> volts
+    violation = supervisor.update(t, dt, sliders, speeds, out.volts, saturated=out.saturated,
+                                  count_step=hw.max_count_step, reference=s_ref, pose_code=code)
+    hw.set_command(supervisor.gate(out.volts))   # 0 V the same cycle a limit breaks
     hw.write(t, dt)
     if hw.state is Lifecycle.ACTIVE and not supervisor.amplifiers_enabled:
         hw.deactivate()                      # amplifiers off
@@ -54,6 +68,7 @@ from server.control.safety.limits import LimitChecker, Limits, Violation
 from server.errors import SafetyError
 
 __all__ = [
+    "CATEGORY_0_CAUSES",
     "Decision",
     "OUTPUT_STATES",
     "SafetyEvent",
@@ -104,6 +119,12 @@ OUTPUT_STATES: frozenset[SafetyState] = frozenset({S.HOMING, S.READY, S.RUNNING,
 UNHOMING_CAUSES: frozenset[str] = frozenset({"encoder_jump", "hard_stroke", "hardware"})
 """Latched causes after which the positions are doubtful and homing must be repeated."""
 
+CATEGORY_0_CAUSES: frozenset[str] = frozenset({"encoder_jump", "hard_stroke", "hardware", "non_finite_output",
+                                               "estop_input"})
+"""Causes that always stop in category 0: the positions or the output cannot be trusted to
+brake with (or the e-stop input was pressed), so the power goes off at once."""
+
+_BRAKABLE = frozenset({S.READY, S.RUNNING, S.PARKING})
 _NEEDS_HOMED = frozenset({S.READY, S.RUNNING, S.PARKING})
 _LATCHED = frozenset({S.FAULT, S.ESTOP})
 _SOFT_STATES = frozenset({S.READY, S.RUNNING})
@@ -137,12 +158,19 @@ class Supervisor:
 
     Args:
         limits: the bounds (:meth:`Limits.from_params`).
+        estop_category, fault_category: IEC 60204-1 stop category (0 or 1) of an e-stop and
+            of a fault (``safety.estop_category``, ``safety.fault_category``).
         on_event: called with every :class:`SafetyEvent` (must not block: it runs in the loop).
         history: how many events :attr:`events` keeps.
     """
 
-    def __init__(self, limits: Limits, *, on_event: Callable[[SafetyEvent], None] | None = None,
-                 history: int = 256) -> None:
+    def __init__(self, limits: Limits, *, estop_category: int = 0, fault_category: int = 0,
+                 on_event: Callable[[SafetyEvent], None] | None = None, history: int = 256) -> None:
+        for name, value in (("estop_category", estop_category), ("fault_category", fault_category)):
+            if value not in (0, 1) or isinstance(value, bool):
+                raise SafetyError(f"{name} must be the stop category 0 or 1, got {value!r}", reason=name)
+        self._categories = {S.ESTOP: int(estop_category), S.FAULT: int(fault_category)}
+        self._braking = False
         self.checker = LimitChecker(limits)
         self._state = S.IDLE
         self._homed = False
@@ -170,14 +198,19 @@ class Supervisor:
         return self._cause
 
     @property
+    def braking(self) -> bool:
+        """A category-1 stop is in progress: latched, but the output stays on to brake."""
+        return self._braking
+
+    @property
     def output_enabled(self) -> bool:
         """Whether commanded volts may reach the DAC this cycle."""
-        return self._state in OUTPUT_STATES
+        return self._braking or self._state in OUTPUT_STATES
 
     @property
     def amplifiers_enabled(self) -> bool:
         """Whether the amplifiers should be enabled (the loop makes the hardware follow)."""
-        return self._state in OUTPUT_STATES
+        return self._braking or self._state in OUTPUT_STATES
 
     @property
     def last_violation(self) -> Violation | None:
@@ -206,19 +239,29 @@ class Supervisor:
             raise SafetyError(f"transition {self._state.value} -> {SafetyState(target).value} refused: "
                               f"{decision.reason}", reason=decision.reason)
 
-    def estop(self, cause: str, message: str = "", *, t: float = math.nan) -> None:
-        """Latch the e-stop from any state (0 V, amplifiers off).
+    def estop(self, cause: str, message: str = "", *, t: float = math.nan, category: int | None = None) -> None:
+        """Latch the e-stop from any state (category 0: 0 V, amplifiers off; 1: :attr:`braking`).
 
         Args:
             cause: short name ("operator", "estop_input", a limit name...).
             message: details for the event ("" uses the cause).
+            category: 0 forces a category-0 stop (also ending a braking); None: the configured one.
         """
-        self._latch(S.ESTOP, cause, None, t, message)
+        self._latch(S.ESTOP, cause, None, t, message, category)
 
-    def fault(self, cause: str, message: str = "", *, t: float = math.nan) -> None:
+    def fault(self, cause: str, message: str = "", *, t: float = math.nan, category: int | None = None) -> None:
         """Enter fault (e.g. cause "hardware" with the backend's last_error); an e-stop stays one."""
         if self._state is not S.ESTOP:
-            self._latch(S.FAULT, cause, None, t, message)
+            self._latch(S.FAULT, cause, None, t, message, category)
+        elif category == 0 or cause in CATEGORY_0_CAUSES:
+            self.end_braking(f"{cause}: {message or cause}", t=t)
+
+    def end_braking(self, reason: str, *, t: float = math.nan) -> None:
+        """End a category-1 stop: the output goes off now (at rest, time up, or category 0)."""
+        if self._braking:
+            self._braking = False
+            self._record(SafetyEvent(t, "transition", self._state, self._state,
+                                     f"category-1 stop ended, power off: {reason}"))
 
     def hold(self, cause: str, message: str = "") -> None:
         """Keep ``cause`` active: reset is refused until :meth:`release` (e.g. an e-stop input)."""
@@ -232,6 +275,8 @@ class Supervisor:
         """Leave fault/estop for idle once the cause has cleared (see the module's reset rule)."""
         if self._state not in _LATCHED:
             return self._refuse(S.IDLE, t, f"reset only leaves fault or estop, state is {self._state.value}")
+        if self._braking:
+            return self._refuse(S.IDLE, t, "a category-1 stop is still braking the robot to rest: wait for power off")
         if self._held:
             cause, message = next(iter(self._held.items()))
             return self._refuse(S.IDLE, t, f"cause still active: {message}")
@@ -246,35 +291,56 @@ class Supervisor:
 
     # -- per cycle -------------------------------------------------------------------------------
     def update(self, t: float, dt: float, sliders: Array, speeds: Array, volts: Array, *,
-               count_step: int = 0, reference: Array | None = None,
-               pose_code: int | None = None) -> Violation | None:
+               saturated: npt.NDArray[np.bool_] | None = None, count_step: int = 0,
+               reference: Array | None = None, pose_code: int | None = None) -> Violation | None:
         """Check this cycle's values; on a violation fault or e-stop at once. Returns it or None.
 
         Args:
             t: time of the cycle [s]; dt: measured period [s].
             sliders: measured heights [m]; speeds: estimated speeds [m/s].
-            volts: controller output [V] (before :meth:`gate`).
+            volts: the command [V] (before :meth:`gate`; checked to be finite).
+            saturated: the law's saturation flags this cycle (``ControlOutput.saturated``),
+                counted by the ``saturation_time`` limit; None: no slider saturated.
             count_step: largest |count change| of an encoder this cycle [count].
             reference: slider references [m] when a reference is followed (running, parking).
             pose_code: workspace reason code of the measured pose (0: inside); None skips.
         """
         state = self._state
+        if self._braking:
+            return self._update_braking(t, dt, sliders, speeds, volts, count_step)
         active = state in OUTPUT_STATES
         soft = state in _SOFT_STATES
         if not soft:
             self.checker.disarm()
-        v = self.checker.check(dt, sliders, speeds, volts, count_step,
+        v = self.checker.check(dt, sliders, speeds, volts, count_step, saturated=saturated,
                                positions_valid=self._homed and state is not S.HOMING, soft=soft,
                                output_active=active, reference=reference if active else None,
                                pose_code=pose_code)
         self._last_violation = v
+        if v is not None and not active and v.limit == "hard_stroke" and v.value < v.bound:
+            # Unpowered, the platform lands on (and bounces off) its lower stops: nothing to cut,
+            # no reason to doubt the encoders. Reset waits until it reads within the tolerance.
+            return v
         if v is not None and (state not in _LATCHED or (v.severity == "estop" and state is S.FAULT)):
             self._latch(S.ESTOP if v.severity == "estop" else S.FAULT, v.limit, v, t)
         return v
 
     def gate(self, volts: Array) -> Array:
         """``volts`` if the output is enabled in the current state, else 0 V (read-only zeros)."""
-        return volts if self._state in OUTPUT_STATES else self._zeros
+        return volts if self._braking or self._state in OUTPUT_STATES else self._zeros
+
+    def _update_braking(self, t: float, dt: float, sliders: Array, speeds: Array, volts: Array,
+                        count_step: int) -> Violation | None:
+        """While braking: only the category-0 limits count, and each ends the braking at once."""
+        v = self.checker.check(dt, sliders, speeds, volts, count_step, positions_valid=self._homed, soft=False,
+                               output_active=True, reference=None, pose_code=None)
+        if v is not None and v.limit not in CATEGORY_0_CAUSES:
+            v = None  # speed, saturation: the braking reference and its time bound deal with them
+        self._last_violation = v
+        if v is not None:
+            target = S.ESTOP if v.severity == "estop" or self._state is S.ESTOP else S.FAULT
+            self._latch(target, v.limit, v, t, category=0)
+        return v
 
     # -- helpers ---------------------------------------------------------------------------------
     def _refusal(self, target: SafetyState) -> str:
@@ -297,8 +363,15 @@ class Supervisor:
         return Decision(False, reason)
 
     def _latch(self, target: SafetyState, cause: str, violation: Violation | None, t: float,
-               message: str = "") -> None:
+               message: str = "", category: int | None = None) -> None:
         source = self._state
+        category = self._categories[target] if category is None else category
+        if cause in CATEGORY_0_CAUSES or cause in UNHOMING_CAUSES:
+            category = 0
+        if self._braking:
+            self._braking = category == 1  # a braking goes on, unless this latch is category 0
+        else:
+            self._braking = category == 1 and source in _BRAKABLE and self._homed
         self._state = target
         self._cause, self._cause_violation = cause, violation
         if cause in UNHOMING_CAUSES:

@@ -16,6 +16,7 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
+from server.errors import ConfigError
 from server.model import workspace as ws
 from server.model.params import RobotParams
 
@@ -46,7 +47,7 @@ def pose_code_function(params: RobotParams) -> PoseCode:
 def _vector(value: npt.ArrayLike, name: str) -> tuple[float, float, float]:
     arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (3,))
     if not np.all(np.isfinite(arr)) or not np.all(arr > 0.0):
-        raise ValueError(f"{name} must be 3 finite values > 0 (heave [m..], roll, pitch [rad..]), got {value!r}")
+        raise ConfigError(f"{name} must be 3 finite values > 0 (heave [m..], roll, pitch [rad..]), got {value!r}")
     return float(arr[0]), float(arr[1]), float(arr[2])
 
 
@@ -67,7 +68,7 @@ class JogLimiter:
         self.max_speed = _vector(max_speed, "max_speed")
         self.max_accel = _vector(max_accel, "max_accel")
         if not timeout > 0.0:
-            raise ValueError(f"timeout must be > 0 [s], got {timeout!r}")
+            raise ConfigError(f"timeout must be > 0 [s], got {timeout!r}")
         self.timeout = float(timeout)
         self._code = code or pose_code_function(params)
         self._pose = [0.0, 0.0, 0.0]

@@ -13,7 +13,9 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["PROFILES", "PEAK_ACCELERATION", "PEAK_VELOCITY", "Profile", "blend", "profile_name"]
+from server.errors import TrajectoryError
+
+__all__ = ["PEAK_ACCELERATION", "PEAK_VELOCITY", "PROFILES", "Profile", "blend", "profile_name"]
 
 Array = npt.NDArray[np.float64]
 Profile = Literal["quintic", "minimum-jerk", "septic"]
@@ -28,7 +30,7 @@ PEAK_ACCELERATION: dict[str, float] = {"quintic": 10.0 / math.sqrt(3.0), "septic
 def profile_name(profile: str) -> str:
     """Canonical name (``minimum-jerk`` is ``quintic``); ValueError for an unknown one."""
     if profile not in PROFILES:
-        raise ValueError(f"profile must be one of {', '.join(PROFILES)}, got {profile!r}")
+        raise TrajectoryError(f"profile must be one of {', '.join(PROFILES)}, got {profile!r}")
     return "quintic" if profile == "minimum-jerk" else profile
 
 

@@ -23,6 +23,7 @@ from server.control.controller import JointReference
 from server.control.trajectories.jog import JogLimiter
 from server.control.trajectories import JointTrajectory
 from server.control.trajectories.profiles import PEAK_ACCELERATION, PEAK_VELOCITY
+from server.errors import TrajectoryError
 from server.model.robot import Robot
 
 __all__ = ["HoldSource", "JogSource", "PlannedTrajectory", "PlaybackSource", "ReferenceSource", "SliderGoal",
@@ -112,7 +113,7 @@ class SliderGoal:
     max_accel: float = 0.2
 
     def evaluate(self, times: Any) -> Any:
-        raise TypeError("a SliderGoal is resolved by the loop from the current reference")
+        raise TrajectoryError("a SliderGoal is resolved by the loop from the current reference")
 
 
 class PlaybackSource:
@@ -160,7 +161,7 @@ class SliderMove:
     def __init__(self, start: npt.ArrayLike, goal: npt.ArrayLike, t0: float, *, max_speed: float,
                  max_accel: float, min_duration: float = 0.1) -> None:
         if not (max_speed > 0.0 and max_accel > 0.0):
-            raise ValueError(f"max_speed [m/s] and max_accel [m/s^2] must be > 0, got {max_speed!r}, {max_accel!r}")
+            raise TrajectoryError(f"max_speed [m/s] and max_accel [m/s^2] must be > 0, got {max_speed!r}, {max_accel!r}")
         self.start = np.array(start, dtype=np.float64).reshape(3)
         self.goal = np.array(goal, dtype=np.float64).reshape(3)
         self.t0 = float(t0)

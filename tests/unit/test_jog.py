@@ -1,4 +1,4 @@
-"""Jog rate limiting and reference checks before the controller."""
+"""The jog limiter and the per-cycle workspace code (server.control.trajectories.jog)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from server.control.safety.plan_check import ReferenceGuard
 from server.control.trajectories.jog import JogLimiter, pose_code_function
 from server.model.params import load_params
 from server.model.workspace import check_pose
@@ -70,30 +69,3 @@ def test_nan_jog_request_is_treated_as_stop():
     for k in range(10):
         assert np.all(np.isfinite(jog.step(k * DT, DT)))
     np.testing.assert_array_equal(jog.pose, HOME)
-
-
-def test_guard_checks_targets():
-    """A target inside the workspace passes; one outside is refused naming the limit."""
-    guard = ReferenceGuard(P)
-    assert guard.check_target(HOME)
-    d = guard.check_target([0.45, math.radians(40), 0.0])
-    assert not d and "roll" in d.reason
-    assert not guard.check_target([0.45, 0.0])
-
-
-def test_guard_checks_sampled_trajectories():
-    """A slow sine passes; a fast one, a non-finite one or one leaving the workspace is refused with the reason."""
-    guard = ReferenceGuard(P)
-    t = np.linspace(0.0, 2.0, 2001)
-    slow = np.column_stack([0.45 + 0.01 * np.sin(2 * np.pi * t), 0 * t, 0 * t])
-    assert guard.check_samples(t, slow)
-    fast = np.column_stack([0.45 + 0.01 * np.sin(2 * np.pi * 20 * t), 0 * t, 0 * t])
-    d = guard.check_samples(t, fast)
-    assert not d and "heave speed" in d.reason
-    out = slow.copy()
-    out[1500, 0] = 0.7
-    assert "sample 1500" in guard.check_samples(t, out).reason
-    bad = slow.copy()
-    bad[3, 2] = math.nan
-    assert "non-finite" in guard.check_samples(t, bad).reason
-    assert "increase strictly" in guard.check_samples(t[::-1], slow).reason

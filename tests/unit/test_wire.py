@@ -1,0 +1,218 @@
+"""Wire format of the command socket: round trips, caps, and a decoder that only ever raises WireError."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pickle
+import struct
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from server.control.link import commands as C
+from server.control.link.wire import (
+    COMMAND_CODEC,
+    HEADER,
+    MAX_COMMAND_FRAME,
+    MAX_REASON,
+    REPLY_CODEC,
+    Codec,
+    frame_length,
+)
+from server.control.trajectories.sources import SliderGoal
+from server.errors import CommandError, WireError
+
+SETTINGS = settings(derandomize=True, max_examples=300, deadline=None)
+
+EXAMPLES = [
+    C.SelectController(name="paden-panja", id=1),
+    C.SetGains.of({"kp": 4000.0, "kd": (10.0, 20.0, 30.0)}, id=2),
+    C.RunTrajectory(plan="prs3_plan_0123456789abcdef", description="sine", id=3),
+    C.RunTrajectory(goal=SliderGoal((0.1, 0.2, 0.3), 0.5, 0.1, 0.5), description="slider move", id=4),
+    C.Jog(rates=(0.01, 0.0, -0.02), id=5),
+    C.Home(id=6),
+    C.Home(method="known_pose", confirmed=True, sliders=(0.02, 0.02, 0.02), id=7),
+    C.Park(id=8), C.Enable(id=9), C.Disable(id=10), C.Stop(id=11), C.EStop(cause="operator", id=12),
+    C.Reset(id=13), C.Heartbeat(t=12.5, id=14), C.StatusQuery(id=15),
+    C.InjectFault(fault="encoder_jump", counts=-300, channel=2, id=16),
+]
+FRAMES = [COMMAND_CODEC.encode(c) for c in EXAMPLES]
+
+
+def payload(frame: bytes) -> bytes:
+    """A frame without its 4-byte length prefix (what ``decode`` takes)."""
+    return frame[4:]
+
+
+def test_examples_cover_every_command():
+    """The round-trip examples include every command class the socket carries."""
+    assert {type(c) for c in EXAMPLES} == set(C.COMMANDS.values()) == set(COMMAND_CODEC.classes)
+
+
+@pytest.mark.parametrize("command", EXAMPLES, ids=lambda c: type(c).__name__)
+def test_every_command_round_trips(command):
+    """Encoding then decoding gives an equal command, and the length prefix says the frame's size."""
+    frame = COMMAND_CODEC.encode(command)
+    assert frame_length(frame[:4], MAX_COMMAND_FRAME) == len(frame) - 4
+    assert COMMAND_CODEC.decode(payload(frame)) == command
+
+
+@SETTINGS
+@given(st.lists(st.floats(-1e300, 1e300), min_size=3, max_size=3), st.integers(-(1 << 63), (1 << 63) - 1),
+       st.floats(-1e300, 1e300))
+def test_numbers_round_trip_exactly(rates, ident, t):
+    """Any float a command accepts and any 64-bit id cross the wire bit for bit."""
+    jog = C.Jog(rates=tuple(rates), id=ident)
+    beat = C.Heartbeat(t=t, id=ident)
+    assert COMMAND_CODEC.decode(payload(COMMAND_CODEC.encode(jog))) == jog
+    assert COMMAND_CODEC.decode(payload(COMMAND_CODEC.encode(beat))) == beat
+
+
+def test_replies_round_trip_and_reasons_are_cut_with_a_marker():
+    """Ack and Reject round trip; a long reason arrives cut to MAX_REASON bytes and says so."""
+    for reply in (C.Ack(3, "enable"), C.Ack(4, "controller", "switched bumplessly"), C.Reject(5, "jog", "state idle")):
+        assert REPLY_CODEC.decode(payload(REPLY_CODEC.encode(reply))) == reply
+    long = REPLY_CODEC.decode(payload(REPLY_CODEC.encode(C.Reject(6, "gains", "é" * 1500))))
+    assert len(long.reason.encode()) <= MAX_REASON and "cut to" in long.reason and long.reason.startswith("é")
+
+
+@SETTINGS
+@given(st.binary(max_size=600))
+def test_random_bytes_decode_to_a_command_or_a_wire_error(data):
+    """Arbitrary payloads never raise anything but WireError."""
+    try:
+        COMMAND_CODEC.decode(data)
+        REPLY_CODEC.decode(data)
+    except WireError:
+        pass
+
+
+@SETTINGS
+@given(st.sampled_from(FRAMES), st.data())
+def test_truncated_or_garbled_frames_never_raise_anything_else(frame, data):
+    """A valid frame cut short always fails with WireError; one with bytes changed fails with it or decodes."""
+    body = payload(frame)
+    cut = data.draw(st.integers(0, len(body) - 1))
+    with pytest.raises(WireError):
+        COMMAND_CODEC.decode(body[:cut])
+    garbled = bytearray(body)
+    for _ in range(data.draw(st.integers(1, 4))):
+        garbled[data.draw(st.integers(0, len(body) - 1))] = data.draw(st.integers(0, 255))
+    try:
+        decoded = COMMAND_CODEC.decode(bytes(garbled))
+    except WireError:
+        return
+    assert isinstance(decoded, C.Command)
+
+
+@SETTINGS
+@given(st.integers(0, (1 << 32) - 1))
+def test_frame_lengths_outside_the_cap_are_refused(n):
+    """frame_length accepts exactly 2 <= L <= cap, so no buffer beyond the cap is ever asked for."""
+    header = struct.pack("<I", n)
+    if 2 <= n <= MAX_COMMAND_FRAME:
+        assert frame_length(header, MAX_COMMAND_FRAME) == n
+    else:
+        with pytest.raises(WireError, match="outside"):
+            frame_length(header, MAX_COMMAND_FRAME)
+
+
+def test_a_pickle_is_not_a_frame():
+    """A pickled command (the old protocol) decodes to no command: WireError."""
+    blob = pickle.dumps(C.Enable(id=1))
+    with pytest.raises(WireError):
+        COMMAND_CODEC.decode(blob[4:])
+
+
+def test_decoding_runs_the_constructor_and_keeps_the_id():
+    """A frame with a NaN jog rate is rejected by Jog's own validation; the error carries id and kind."""
+    body = struct.pack("<Hq3d", COMMAND_CODEC.code(C.Jog), 77, math.nan, 0.0, 0.0)
+    with pytest.raises(WireError, match="jog.rates") as err:
+        COMMAND_CODEC.decode(body)
+    assert (err.value.id, err.value.kind) == (77, "jog")
+
+
+def test_literals_strings_and_flags_are_checked_while_decoding():
+    """A bad Literal, invalid UTF-8, a bool byte of 2 and trailing bytes each name their problem."""
+    code = COMMAND_CODEC.code(C.Home)
+
+    def home(method: bytes, tail: bytes) -> bytes:
+        return struct.pack("<HqH", code, 9, len(method)) + method + tail
+
+    with pytest.raises(WireError, match="home.method must be one of"):
+        COMMAND_CODEC.decode(home(b"teleport", b"\x00\x00"))
+    with pytest.raises(WireError, match="not valid UTF-8"):
+        COMMAND_CODEC.decode(home(b"\xff\xfe", b"\x00\x00"))
+    with pytest.raises(WireError, match="home.confirmed must be 0 or 1"):
+        COMMAND_CODEC.decode(home(b"hard_stop", b"\x00\x02"))
+    with pytest.raises(WireError, match="trailing"):
+        COMMAND_CODEC.decode(home(b"hard_stop", b"\x00\x00\x00"))
+    many = struct.pack("<HqB", COMMAND_CODEC.code(C.SetGains), 1, 200)
+    with pytest.raises(WireError, match="cap of 16"):
+        COMMAND_CODEC.decode(many)
+
+
+def test_unknown_kind_codes_are_refused():
+    """A kind code of no command (or a reply's code sent as a command) is a WireError."""
+    reply_code = REPLY_CODEC.code(C.Ack)
+    with pytest.raises(WireError, match="unknown kind code"):
+        COMMAND_CODEC.decode(struct.pack("<Hq", reply_code, 1) + b"\x00\x00")
+
+
+def test_in_process_trajectory_objects_cannot_cross_the_socket():
+    """A RunTrajectory carrying a Python object is refused on encoding with the way to send a plan."""
+    with pytest.raises(WireError, match="not planned.*LoopClient.run_trajectory"):
+        COMMAND_CODEC.encode(C.RunTrajectory(trajectory=SliderGoal((0.1, 0.1, 0.1))))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Probe:
+    """A dataclass for the generic codec: every field type the wire knows."""
+
+    n: int
+    x: float
+    flag: bool
+    text: str
+    vec: tuple[float, float, float]
+    maybe: tuple[float, float, float] | None
+    pairs: tuple[tuple[str, tuple[float, float, float]], ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class _ProbeV2(_Probe):
+    """_Probe with one field more (a command that grew a field)."""
+
+    extra: int = 0
+
+
+PROBE = _Probe(1, 2.5, True, "ü", (1.0, 2.0, 3.0), None, (("kp", (1.0, 1.0, 1.0)),))
+
+
+def test_the_codec_follows_the_dataclass_fields():
+    """Any dataclass of supported fields round trips; one more field changes the kind code."""
+    codec = Codec([_Probe, _ProbeV2], max_frame=512, max_string=32)
+    assert codec.decode(payload(codec.encode(PROBE))) == PROBE
+    v2 = _ProbeV2(**dataclasses.asdict(PROBE), extra=5)
+    assert dataclasses.replace(codec.decode(payload(codec.encode(v2))), maybe=None) == v2
+    assert codec.code(_Probe) != codec.code(_ProbeV2)
+
+
+def test_encoding_refuses_what_does_not_fit_with_the_field_named():
+    """10**400, a float beyond range, an over-long string and an over-long frame are refused by name."""
+    codec = Codec([_Probe], max_frame=64, max_string=8)
+    with pytest.raises(WireError, match=r"\.n = 401-digit integer is outside the 64-bit range"):
+        codec.encode(dataclasses.replace(PROBE, n=10**400))
+    with pytest.raises(WireError, match=r"\.x = .*beyond the float range"):
+        codec.encode(dataclasses.replace(PROBE, x=10**400))
+    with pytest.raises(WireError, match=r"\.text is 9 bytes of UTF-8, more than the cap of 8"):
+        codec.encode(dataclasses.replace(PROBE, text="123456789"))
+    with pytest.raises(WireError, match="exceeds the cap of 64 bytes"):
+        codec.encode(dataclasses.replace(PROBE, maybe=(1.0, 2.0, 3.0), pairs=(("kp", (1.0, 1.0, 1.0)),) * 3))
+
+
+def test_wire_error_is_a_command_error():
+    """WireError is in the prs3 tree and a ValueError (callers catching CommandError see it)."""
+    assert issubclass(WireError, CommandError) and issubclass(WireError, ValueError)
+    assert HEADER.size == 6
