@@ -22,18 +22,18 @@ from server.model import load_robot
 class _Frozen:
     """Model terms computed once: isolates the law's own cost."""
 
-    def __init__(self, model, s, sd, pose):
-        self._t = model.terms(s, sd, pose=pose)
+    def __init__(self, model, sliders, velocity, pose):
+        self._t = model.terms(sliders, velocity, pose=pose)
         self._g = np.array(self._t.G)
         self._f = np.array(self._t.friction)
 
-    def terms(self, s, sd, *, pose=None):
+    def terms(self, sliders, velocity, *, pose=None):
         return self._t
 
-    def gravity(self, s, *, pose=None):
+    def gravity(self, sliders, *, pose=None):
         return self._g
 
-    def friction(self, sd):
+    def friction(self, velocity):
         return self._f
 
 
@@ -56,7 +56,7 @@ def main() -> None:
         row = {"controller": cls.name}
         for label, m in (("law_alone", _Frozen(model, pose.sliders, sd, pose)), ("with_model", model)):
             law = cls(m, robot.params)
-            stats = time_calls(lambda k: law.update(k * 1e-3, 1e-3, state, ref), args.n, warmup=500)
+            stats = time_calls(lambda k, law=law: law.update(k * 1e-3, 1e-3, state, ref), args.n, warmup=500)
             row[label] = {"median_us": round(stats.median_us, 2), "p99_us": round(stats.p99_us, 2)}
         rows.append(row)
     if args.json:
@@ -65,7 +65,8 @@ def main() -> None:
     print(f"{'controller':<28}{'law alone median/p99 [us]':>28}{'with model median/p99 [us]':>30}")
     for r in rows:
         a, b = r["law_alone"], r["with_model"]
-        print(f"{r['controller']:<28}{a['median_us']:>14.2f} /{a['p99_us']:>8.2f}{b['median_us']:>17.2f} /{b['p99_us']:>8.2f}")
+        print(f"{r['controller']:<28}{a['median_us']:>14.2f} /{a['p99_us']:>8.2f}"
+              f"{b['median_us']:>17.2f} /{b['p99_us']:>8.2f}")
 
 
 if __name__ == "__main__":

@@ -73,7 +73,7 @@ def simulate(controller, reference_at, *, s0, duration: float, period: float = 0
 
     plant = plant or FakeModel()
     s, sd = np.array(s0, dtype=float), np.zeros(3)
-    n = int(round(duration / period))
+    n = round(duration / period)
     ts, ss, sds, fs, qs = np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
     h = period / substeps
     for k in range(n):

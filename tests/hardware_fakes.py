@@ -6,7 +6,7 @@ import ctypes
 from dataclasses import dataclass, field
 
 from server.errors import HardwareError
-from server.io import _libcomedi as C
+from server.io import _libcomedi as libcomedi
 from server.io.encoders import counts_from_positions
 from server.io.hardware import HardwareInterface
 from server.model.params import RobotParams
@@ -74,7 +74,7 @@ class SliderRig(HardwareInterface):
             f = (self.volts[i] * fpv if self.enabled else 0.0) + self.gravity_force
             self.v[i] += dt * (f - self.damping * self.v[i]) / self.mass
             self.x[i] += dt * self.v[i]
-            if self.x[i] <= lo and self.v[i] < 0.0 or self.x[i] >= hi and self.v[i] > 0.0:
+            if (self.x[i] <= lo and self.v[i] < 0.0) or (self.x[i] >= hi and self.v[i] > 0.0):
                 self.x[i] = min(max(self.x[i], lo), hi)
                 self.v[i] = 0.0
 
@@ -96,14 +96,15 @@ class FakeDevice:
 def pci1720() -> FakeDevice:
     """The PCI-1720 as adv_pci1720 presents it: AO (4 ch, 12 bit, 4 ranges) and a board-ID DI."""
     ranges = [(0.0, 5.0, 0), (0.0, 10.0, 0), (-5.0, 5.0, 0), (-10.0, 10.0, 0)]
-    return FakeDevice("adv_pci1720", [FakeSubdevice(C.SUBD_AO, 4, 0xFFF, ranges), FakeSubdevice(C.SUBD_DI, 4, 1)])
+    return FakeDevice("adv_pci1720", [FakeSubdevice(libcomedi.SUBD_AO, 4, 0xFFF, ranges),
+                                      FakeSubdevice(libcomedi.SUBD_DI, 4, 1)])
 
 
 def counter_card() -> FakeDevice:
-    return FakeDevice("pcl833", [FakeSubdevice(C.SUBD_COUNTER, 4, 0xFFFFFFFF)])
+    return FakeDevice("pcl833", [FakeSubdevice(libcomedi.SUBD_COUNTER, 4, 0xFFFFFFFF)])
 
 
-def dio_card(kind: int = C.SUBD_DIO) -> FakeDevice:
+def dio_card(kind: int = libcomedi.SUBD_DIO) -> FakeDevice:
     return FakeDevice("pcl730", [FakeSubdevice(kind, 16, 1)])
 
 
@@ -177,9 +178,10 @@ class FakeComedi:
     def comedi_find_range(self, handle, sub, chan, unit, lo, hi) -> int:
         self._log("comedi_find_range", self._path(handle), sub, chan, unit, lo, hi)
         best = -1
-        for i, (rlo, rhi, runit) in enumerate(self._sub(handle, sub).ranges):
+        ranges = self._sub(handle, sub).ranges
+        for i, (rlo, rhi, runit) in enumerate(ranges):
             if runit == unit and rlo <= lo and rhi >= hi:
-                if best < 0 or rhi - rlo < self._sub(handle, sub).ranges[best][1] - self._sub(handle, sub).ranges[best][0]:
+                if best < 0 or rhi - rlo < ranges[best][1] - ranges[best][0]:
                     best = i
         return best
 
@@ -187,8 +189,8 @@ class FakeComedi:
         self._log("comedi_get_range", self._path(handle), sub, chan, index)
         ranges = self._sub(handle, sub).ranges
         if not 0 <= index < len(ranges):
-            return ctypes.POINTER(C.ComediRange)()
-        ptr = ctypes.pointer(C.ComediRange(*ranges[index]))
+            return ctypes.POINTER(libcomedi.ComediRange)()
+        ptr = ctypes.pointer(libcomedi.ComediRange(*ranges[index]))
         self._ranges.append(ptr)
         return ptr
 

@@ -283,7 +283,7 @@ def _figures(records: np.ndarray, period: float) -> dict[str, float]:
     late = np.maximum(records["late"], 0.0) * 1e6
     measured = records["period"][1:] if len(records) > 1 else records["period"]
     latched = {SafetyState.FAULT.code, SafetyState.ESTOP.code}
-    return {"cycles": int(len(records)), "jitter_p50_us": float(np.percentile(late, 50)),
+    return {"cycles": len(records), "jitter_p50_us": float(np.percentile(late, 50)),
             "jitter_p99_us": float(np.percentile(late, 99)), "jitter_max_us": float(late.max()),
             "late_over_2ms": int(np.sum(late > 2000.0)), "longest_period_ms": float(measured.max() * 1e3),
             "fault_records": int(np.isin(records["state"], list(latched)).sum()),

@@ -66,7 +66,7 @@ def run(robot: Robot, *, n: int = 20000, seconds: float = 10.0,
     period = 1e-3
     sliders, refs = _states(robot, seconds, period)
     m = len(refs)
-    laws = []
+    laws: list[dict[str, Any]] = []
     for route in routes:
         model = _model(robot, route)
         for cls in BUILTIN_CONTROLLERS:

@@ -67,7 +67,8 @@ def _jitter(late: np.ndarray, prefix: str = "") -> dict[str, float]:
     us = np.maximum(late, 0.0) * 1e6
     if us.size == 0:
         return {}
-    return {f"{prefix}jitter_p50_us": float(np.percentile(us, 50)), f"{prefix}jitter_p99_us": float(np.percentile(us, 99)),
+    return {f"{prefix}jitter_p50_us": float(np.percentile(us, 50)),
+            f"{prefix}jitter_p99_us": float(np.percentile(us, 99)),
             f"{prefix}jitter_max_us": float(us.max()), f"{prefix}late_over_2ms": int(np.sum(us > 2000.0)),
             f"{prefix}cycles": int(us.size)}
 
@@ -153,10 +154,10 @@ class _Phase:
             self.faults.append(c.status().cause)
             self.faults.extend(_to_ready(c))
 
-    def figures(self, prefix: str) -> dict[str, float]:
+    def figures(self, prefix: str) -> dict[str, Any]:
         late = np.concatenate(self.late) if self.late else np.zeros(0)
         comp = np.concatenate(self.compute) * 1e6 if self.compute else np.zeros(0)
-        out = _jitter(late, prefix)
+        out: dict[str, Any] = _jitter(late, prefix)
         if comp.size:
             out[f"{prefix}compute_p50_us"] = float(np.percentile(comp, 50))
             out[f"{prefix}compute_p99_us"] = float(np.percentile(comp, 99))
@@ -266,7 +267,7 @@ def _loop_round(robot: Robot, seconds: float, order: tuple[str, str], quiet: _Ph
                     out[key] = out.get(key, 0) + v
             mem[f"{phase_name}_steal_ms"] = _steal_since(steal0, loop_cpu)
         mem["rss_end_mb"] = resident_memory(pid)["rss"]
-        mem["rss_max_mb"] = max(rss + [mem["rss_end_mb"]])
+        mem["rss_max_mb"] = max([*rss, mem["rss_end_mb"]])
         status = client.status()
         out["numba_compiled_in_loop"] = out.get("numba_compiled_in_loop", 0) + status.numba.compiled
         out["stages_us"] = {key: v for key, v in status.timing.flat().items() if key.split("_")[0] not in

@@ -42,7 +42,7 @@ def feedforward(robot: Robot, seconds: float, rate: float = 1000.0) -> tuple[np.
     sd = amp * w * np.cos(np.outer(t, w) + ph)
     sdd = -amp * w ** 2 * np.sin(np.outer(t, w) + ph)
     model = robot.dynamics
-    forces = np.array([model.inverse_dynamics(a, b, c) for a, b, c in zip(s, sd, sdd)])
+    forces = np.array([model.inverse_dynamics(a, b, c) for a, b, c in zip(s, sd, sdd, strict=True)])
     return forces, forces / robot.params.drive.force_per_volt
 
 
@@ -117,7 +117,7 @@ def run(robot: Robot, *, seconds: float = 10.0, n: int = 20000, rounds: int = 3)
     other processes on the machine slows one round of each, not one engine's whole run.
     """
     dt = robot.params.control.period
-    forces, volts = feedforward(robot, seconds, 1.0 / dt)
+    forces, _volts = feedforward(robot, seconds, 1.0 / dt)
     ours: list[tuple[float, Stats]] = []
     theirs: list[dict[str, Any]] = []
     for _ in range(max(1, rounds)):

@@ -14,10 +14,10 @@ import numpy as np
 
 from server.bench._stats import Stats, time_calls
 from server.control.link.commands import CommandChannel
-from server.control.safety.limits import Limits
-from server.control.trajectories.jog import JogLimiter, pose_code_function
-from server.control.safety.supervisor import SafetyState, Supervisor
 from server.control.link.shm import RECORD_DTYPE, SharedState
+from server.control.safety.limits import Limits
+from server.control.safety.supervisor import SafetyState, Supervisor
+from server.control.trajectories.jog import JogLimiter, pose_code_function
 from server.io.hardware import HardwareInterface
 from server.model.params import RobotParams, load_params
 from server.model.robot import Robot

@@ -113,7 +113,7 @@ def _run(args: argparse.Namespace) -> int:
 
         robot = load_robot_arg(args)
         period = robot.params.control.period if args.period is None else args.period
-        source = "file" if args.model else args.model_source
+        source: ex.ModelSource = "file" if args.model else args.model_source
         conditions = ex.Conditions(period=period, seed=args.seed, model=source, model_file=args.model,
                                    payload_mismatch=args.payload_mismatch)
         setup = ex.prepare(robot, conditions)

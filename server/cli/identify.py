@@ -52,7 +52,8 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     print(res.table())
     print(f"\n{s['identified']} of {res.base.count} base parameters identified from {s['rows']} equations "
-          f"({s['periods']} periods of a {s['harmonics']}-harmonic Fourier excitation at {s['base_frequency_hz']:g} Hz, "
+          f"({s['periods']} periods of a {s['harmonics']}-harmonic Fourier excitation "
+          f"at {s['base_frequency_hz']:g} Hz, "
           f"{100 * s['force_noise_relative']:g}% force noise, 1/{s['encoder_counts_per_metre']:g} m encoder quantum, "
           f"{s['dac_bits']}-bit DAC)")
     print(f"condition number (weighted, column-scaled): {res.estimate.condition:.4g}; planned excitation "

@@ -111,7 +111,7 @@ def _workspace(args: argparse.Namespace) -> int:
     span = None if args.span is None else (-math.radians(args.span), math.radians(args.span))
     wm = robot.workspace_map(heave, roll_range=span, pitch_range=span, steps=args.steps,
                              task_ranges=not args.mechanism)
-    counts = {REASONS[int(c)]: int(n) for c, n in zip(*np.unique(wm.codes, return_counts=True))}
+    counts = {REASONS[int(c)]: int(n) for c, n in zip(*np.unique(wm.codes, return_counts=True), strict=True)}
     payload = {
         "heave": heave, "roll_deg": np.degrees(wm.roll).tolist(), "pitch_deg": np.degrees(wm.pitch).tolist(),
         "reachable_fraction": wm.fraction(), "counts": counts,
@@ -122,7 +122,8 @@ def _workspace(args: argparse.Namespace) -> int:
     rows = ["".join(symbols[REASONS[int(c)]] for c in wm.codes[:, j]) for j in range(wm.codes.shape[1] - 1, -1, -1)]
     legend = "  ".join(f"{v}={k}" for k, v in symbols.items() if k in counts)
     text = (f"workspace at heave {heave:g} m: roll {np.degrees(wm.roll[0]):.1f}..{np.degrees(wm.roll[-1]):.1f} deg "
-            f"(left to right), pitch {np.degrees(wm.pitch[-1]):.1f}..{np.degrees(wm.pitch[0]):.1f} deg (top to bottom)\n"
+            f"(left to right), pitch {np.degrees(wm.pitch[-1]):.1f}..{np.degrees(wm.pitch[0]):.1f} deg "
+            "(top to bottom)\n"
             + "\n".join(rows) + f"\n{legend}\nreachable: {100 * wm.fraction():.1f}%")
     emit(payload, as_json=args.json, text=text)
     return 0

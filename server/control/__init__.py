@@ -3,7 +3,7 @@
 Flat in this package, the control laws and their interface: :mod:`~server.control.controller`
 (the interface, joint state and reference types), :mod:`~server.control.gains`,
 :mod:`~server.control.integrator`, :mod:`~server.control.velocity` (rate estimate),
-:mod:`~server.control.cycle` (one period: FK, rates, law, volts), the paper's nine laws (§4) in
+:mod:`~server.control.cycle` (one period: FK, velocity, law, volts), the paper's nine laws (§4) in
 :mod:`~server.control.passivity` and :mod:`~server.control.inverse_dynamics`, and
 :mod:`~server.control.registry` (built-in and plug-in laws by name).
 
@@ -18,15 +18,28 @@ Subpackages, each importing only the ones before it:
   setup, the loop process and offline closed-loop runs.
 """
 
-from server.control.controller import (Controller, DynamicTermsLike, FrictionCompensation, JointReference,
-                                       JointState, LawOutput, ModelTerms)
+from server.control.controller import (
+                                       Controller,
+                                       DynamicTermsLike,
+                                       FrictionCompensation,
+                                       JointReference,
+                                       JointState,
+                                       LawOutput,
+                                       ModelTerms,
+)
 from server.control.cycle import ControlCycle, ControlOutput, CycleResult
 from server.control.gains import GainSet, GainSpec
 from server.control.integrator import Integrator
 from server.control.inverse_dynamics import InverseDynamics, InverseDynamicsIntegral, InverseDynamicsTracking
 from server.control.passivity import PDG, PDG0, PID, PadenPanja, SadeghHorowitz, SlotineLi
-from server.control.registry import (BUILTIN_CONTROLLERS, ENTRY_POINT_GROUP, available_controllers,
-                                     check_controller_class, create_controller, load_controller_file)
+from server.control.registry import (
+                                       BUILTIN_CONTROLLERS,
+                                       ENTRY_POINT_GROUP,
+                                       available_controllers,
+                                       check_controller_class,
+                                       create_controller,
+                                       load_controller_file,
+)
 
 __all__ = [
     "BUILTIN_CONTROLLERS",

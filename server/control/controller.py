@@ -69,14 +69,14 @@ class ModelTerms(Protocol):
     model may use it to skip its own FK); ``None`` lets the model solve it.
     """
 
-    def terms(self, s: Array, sd: Array, *, pose: FKSolution | None = None) -> DynamicTermsLike: ...
-    def gravity(self, s: Array, *, pose: FKSolution | None = None) -> Array: ...
-    def friction(self, sd: Array) -> Array: ...
+    def terms(self, sliders: Array, velocity: Array, *, pose: FKSolution | None = None) -> DynamicTermsLike: ...
+    def gravity(self, sliders: Array, *, pose: FKSolution | None = None) -> Array: ...
+    def friction(self, velocity: Array) -> Array: ...
 
 
 @dataclass(frozen=True, slots=True)
 class JointState:
-    """Measured joint state: slider heights q [m], rates q̇ [m/s], and the FK pose of q if known."""
+    """Measured joint state: slider heights q [m], velocity q̇ [m/s], and the FK pose of q if known."""
 
     position: Array
     velocity: Array
@@ -148,9 +148,9 @@ class Controller(abc.ABC):
         drive: the drive parameters (or the whole :class:`RobotParams`), for the force limit.
         gains: initial gains by name (scalars or 3-vectors); missing ones take defaults.
         friction_compensation: add the model's friction forces to the output, evaluated at
-            the measured rates (``"measured"``) or the reference rates (``"reference"``).
+            the measured velocity (``"measured"``) or the reference velocity (``"reference"``).
             Off (``"none"``) by default: the paper's laws (eqs. 19, 20, 24) are rigid-body
-            laws, Coulomb compensation at measured rates chatters around zero speed with an
+            laws, Coulomb compensation at the measured velocity chatters around zero speed with an
             encoder-differenced velocity, and integral action already handles the static
             part. ``"reference"`` is the usual choice for tracking laws.
         gain_ramp: default duration of the linear ramp of a live gain change [s].
@@ -232,8 +232,8 @@ class Controller(abc.ABC):
         self._gains.advance(dt)
         raw = self.compute(t, dt, state, reference)
         if self.friction_compensation != "none":
-            rates = state.velocity if self.friction_compensation == "measured" else reference.velocity
-            raw = raw + self.model.friction(rates)  # type: ignore[union-attr]
+            velocity = state.velocity if self.friction_compensation == "measured" else reference.velocity
+            raw = raw + self.model.friction(velocity)  # type: ignore[union-attr]
         if self._offset_left > 0.0:
             raw = raw + self._offset * (self._offset_left / self.transfer_time)
             self._offset_left = max(0.0, self._offset_left - dt)
@@ -315,8 +315,8 @@ class Controller(abc.ABC):
         """
         raw = self.compute(t, 0.0, state, reference)
         if self.friction_compensation != "none":
-            rates = state.velocity if self.friction_compensation == "measured" else reference.velocity
-            raw = raw + self.model.friction(rates)  # type: ignore[union-attr]
+            velocity = state.velocity if self.friction_compensation == "measured" else reference.velocity
+            raw = raw + self.model.friction(velocity)  # type: ignore[union-attr]
         delta = np.asarray(forces, dtype=np.float64) - raw
         rest = self._absorb(delta, state, reference)
         self._offset[:] = rest
@@ -336,7 +336,7 @@ class Controller(abc.ABC):
         self._raw = self._forces = None
         self._reset_state()
 
-    def _reset_state(self) -> None:
+    def _reset_state(self) -> None:  # noqa: B027 - an optional hook: stateless laws keep the no-op
         """Subclasses with internal state clear it here."""
 
     # -- description -----------------------------------------------------------------------

@@ -54,7 +54,7 @@ class CycleResult:
     """What one period computed.
 
     Attributes:
-        state: measured sliders, estimated rates and the FK pose.
+        state: measured sliders, estimated velocity and the FK pose.
         output: forces [N], volts [V] and saturation of the command.
         fk_iterations: Newton updates FK needed this period.
         estimate_ns, control_ns: compute time of state estimation and of the law [ns].
@@ -101,10 +101,10 @@ class ControlCycle:
         self._last = None
 
     def estimate(self, dt: float, sliders: Array) -> tuple[JointState, int]:
-        """Pose and rates of the measured sliders [m] (raises a KinematicsError if FK fails)."""
+        """Pose and velocity of the measured sliders [m] (raises a KinematicsError if FK fails)."""
         self._fk = self.robot.forward_kinematics(sliders, self._fk, tol=self.fk_tol)
-        rates = self.velocity.update(self._fk.sliders, dt)
-        return JointState(self._fk.sliders, rates.copy(), self._fk), self._fk.iterations
+        velocity = self.velocity.update(self._fk.sliders, dt)
+        return JointState(self._fk.sliders, velocity.copy(), self._fk), self._fk.iterations
 
     def step(self, t: float, dt: float, sliders: Array, reference: JointReference) -> CycleResult:
         """One period: estimate the state at time t [s], dt [s] after the last, and command."""

@@ -90,7 +90,7 @@ class HardStopHoming:
         self._stop = params.geometry.stroke[0] if stop_position is None else float(stop_position)
         self._filter_time = filter_time
         self._previous = [0.0, 0.0, 0.0]
-        self._speeds = [0.0, 0.0, 0.0]
+        self._velocity = [0.0, 0.0, 0.0]
         self._still = [0.0, 0.0, 0.0]
         self._started = False
         self._rest = LawOutput(_ro([0.0, 0.0, 0.0]), np.zeros(3, dtype=np.bool_), _ro([0.0, 0.0, 0.0]))
@@ -107,9 +107,9 @@ class HardStopHoming:
         return self._stop
 
     @property
-    def speeds(self) -> tuple[float, float, float]:
-        """Filtered slider speeds [m/s]."""
-        return self._speeds[0], self._speeds[1], self._speeds[2]
+    def velocity(self) -> tuple[float, float, float]:
+        """Filtered slider velocity ṡ [m/s]."""
+        return self._velocity[0], self._velocity[1], self._velocity[2]
 
     def step(self, t: float, dt: float, positions: Array) -> LawOutput:
         """Advance one period of measured length ``dt`` [s] at the measured sliders [m].
@@ -135,9 +135,9 @@ class HardStopHoming:
         for i in range(3):
             p = pos[i]
             if dt > 0.0:
-                self._speeds[i] += alpha * ((p - self._previous[i]) / dt - self._speeds[i])
+                self._velocity[i] += alpha * ((p - self._previous[i]) / dt - self._velocity[i])
             self._previous[i] = p
-            v = self._speeds[i]
+            v = self._velocity[i]
             if v > self._speed:
                 return self._finish(HomingStatus.FAILED, f"slider {i + 1} moves up at {v:.4g} m/s while "
                                     f"driven down: check hardware.dac_signs and hardware.encoder_signs")

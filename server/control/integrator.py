@@ -26,7 +26,7 @@ Array = npt.NDArray[np.float64]
 class Integrator:
     """Per-joint integral term I = ∫ K_i·e dt with clamp and conditional integration."""
 
-    __slots__ = ("value", "_rate")
+    __slots__ = ("_rate", "value")
 
     def __init__(self) -> None:
         self.value: Array = np.zeros(3)

@@ -9,7 +9,7 @@ Tracking (eq. 20, Table 3), τ = M(q)·a + C(q, q̇)·v1 + G(q) − K_p·e − K
     Paden–Panja      a = q̈_d, v1 = q̇_d, v2 = ė
     Slotine–Li       a = q̈_r, v1 = q̇_r, v2 = ė + Λe, no K_p·e term
     Sadegh–Horowitz  a = q̈_r, v1 = q̇_r, v2 = ė + Λe
-with the reference rates q̇_r = q̇_d − Λe, q̈_r = q̈_d − Λė.
+with the reference velocity q̇_r = q̇_d − Λe, q̈_r = q̈_d − Λė.
 
 e = q − q_d, ė = q̇ − q̇_d, per joint (slider heights [m]). The default gains suit the
 default robot (about 15 kg at each slider, mostly the reflected rotor inertia): a
@@ -73,13 +73,13 @@ class PDG0(Controller):
         self._g0 = np.zeros(3)
 
     def compute(self, t: float, dt: float, state: JointState, reference: JointReference) -> Array:
-        qd = reference.position
-        key = (float(qd[0]), float(qd[1]), float(qd[2]))
+        desired = reference.position  # q_d
+        key = (float(desired[0]), float(desired[1]), float(desired[2]))
         if key != self._g0_key:
-            self._g0 = np.array(self.model.gravity(np.array(qd, dtype=np.float64)))  # type: ignore[union-attr]
+            self._g0 = np.array(self.model.gravity(np.array(desired, dtype=np.float64)))  # type: ignore[union-attr]
             self._g0_key = key
         k = self.k
-        return self._g0 - k["kp"] * (state.position - qd) - k["kd"] * state.velocity
+        return self._g0 - k["kp"] * (state.position - desired) - k["kd"] * state.velocity
 
     def _reset_state(self) -> None:
         self._g0_key = None

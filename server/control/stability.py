@@ -15,7 +15,7 @@ mass m [kg]:
     Sadegh–Horowitz               P = K_p + K_d·Λ   D = K_d + m·Λ
     inverse dynamics (3 laws)     P = m·K_p         D = m·K_d       K_I = m·K_i (integral law)
 
-(the model's friction added at the measured rates lowers D by the model's viscous b).
+(the model's friction added at the measured velocity lowers D by the model's viscous b).
 The rest of the path is modelled exactly as :class:`~server.control.cycle.ControlCycle` and
 the loop run it: the plant m·ẍ = F − b·ẋ (viscous friction of the model) under a zero-order
 hold of period T, the force computed from the sample at k applied over [k, k+1) (the loop
@@ -184,7 +184,7 @@ def _model_mass(model: Any, s: Array) -> Array:
 
 
 def _viscous(model: Any) -> float:
-    try:  # friction(ṡ) = b·ṡ + f_c·sign(ṡ): the difference between two positive rates is b
+    try:  # friction(ṡ) = b·ṡ + f_c·sign(ṡ): the difference between two positive velocities is b
         f1, f2 = np.asarray(model.friction(np.ones(3))), np.asarray(model.friction(2.0 * np.ones(3)))
     except (AttributeError, TypeError, ValueError):
         return 0.0
@@ -325,7 +325,7 @@ def _alpha(period: float, cutoff: float | None) -> float:
 
 def _resolve(law: type[Controller] | Controller, gains: Mapping[str, Any] | None
              ) -> tuple[type[Controller], dict[str, Array], bool]:
-    """The class, the full gains as 3-vectors and whether the law adds friction at measured rates."""
+    """The class, the full gains as 3-vectors and whether the law adds friction at the measured velocity."""
     cls = law if isinstance(law, type) else type(law)
     if cls not in _STRUCTURES:
         raise ControllerError(f"no stability model for controller '{cls.name or cls.__name__}' "
@@ -511,8 +511,9 @@ class StabilityGuard:
             alone = ", ".join(f"'{n}' <= {largest_safe(self.cls, n, None, self.period, self.plant, **opts):.4g}"
                               for n in first)
             raise InvalidGain(f"{self.cls.title} gains {', '.join(first)} at joint {j} together make the sampled "
-                              f"closed loop unstable {detail} at period {self.period:g} s and no one of them lowered alone "
-                              f"restores stability; largest stable values with the law's defaults: {alone}")
+                              f"closed loop unstable {detail} at period {self.period:g} s and no one of them "
+                              "lowered alone restores stability; largest stable values with the law's defaults: "
+                              f"{alone}")
         _, spec, value, bound = over
         given = "" if spec.name in changed or not changed else f" with the new {', '.join(changed)}"
         raise InvalidGain(f"{self.cls.title} gain '{spec.name}' [{spec.unit}] = {value:g} at joint {j}{given} "
@@ -527,8 +528,8 @@ class StabilityGuard:
             raise InvalidGain(f"{self.cls.title} gains {dict((k, np.asarray(v).tolist()) for k, v in gains.items())} "
                               f"make the sampled closed loop unstable (spectral radius {verdict.spectral_radius:.4f} "
                               f"at joint {verdict.joint}, {verdict.mass:.3g} kg, margin {self.margin:g}) at period "
-                              f"{self.period:g} s: the gains in effect changed since the change was checked; send it again "
-                              "for the largest stable value")
+                              f"{self.period:g} s: the gains in effect changed since the change was checked; "
+                              "send it again for the largest stable value")
 
     def _over(self, gains: Mapping[str, Array], names: list[str], joint: int, opts: dict[str, Any]
               ) -> tuple[float, GainSpec, float, float] | None:

@@ -50,7 +50,7 @@ def log_records(log: RunLog, pose_reference: npt.ArrayLike | None = None) -> npt
     out["index"] = np.arange(n, dtype=np.uint64)
     out["t"], out["period"], out["compute"] = log.t, log.period, log.compute_us * 1e-6
     out["pose_ref"] = np.nan if pose_reference is None else np.asarray(pose_reference, dtype=np.float64)
-    for field, values in (("slider_ref", log.reference), ("sliders", log.sliders), ("slider_velocity", log.rates),
+    for field, values in (("slider_ref", log.reference), ("sliders", log.sliders), ("slider_velocity", log.velocity),
                           ("pose", log.pose), ("forces", log.forces), ("volts", log.volts)):
         out[field] = values
     sat = log.saturated.astype(np.uint8)
@@ -63,7 +63,8 @@ def log_metadata(log: RunLog, *, trajectory: str = "") -> RunMetadata:
     """The run-file metadata of an offline run (the law, its gains, the conditions in ``notes``)."""
     conditions = dict(log.meta.get("conditions", {}))
     name = str(log.meta.get("controller", log.controller))
-    return RunMetadata(producer="experiment", robot=log.meta.get("robot"), model=conditions.get("model"), controller=name,
+    return RunMetadata(producer="experiment", robot=log.meta.get("robot"), model=conditions.get("model"),
+                       controller=name,
                        gains=parse_gains(log.meta.get("gains", {})), controllers=(name,),
                        states=tuple(s.value for s in SafetyState), backend="sim", period=log.period,
                        trajectory=trajectory, notes={"controller_title": log.controller, "conditions": conditions})

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 from server.experiments.conditions import Setup
 from server.experiments.metrics import error_row, slope
@@ -25,8 +26,8 @@ SWEEP_LAWS: tuple[str, ...] = ("pid", "paden-panja")
 """Fig. 10's point-to-point and trajectory laws."""
 
 
-def run_sweep(setup: Setup, *, frequencies: Sequence[float] | None = None, cycles: float = 6.0,
-              amplitude: float = 0.015, laws: Sequence[str] = SWEEP_LAWS,
+def run_sweep(setup: Setup, *, frequencies: Sequence[float] | npt.NDArray[np.float64] | None = None,
+              cycles: float = 6.0, amplitude: float = 0.015, laws: Sequence[str] = SWEEP_LAWS,
               files: Sequence[str | Path] = ()) -> ExperimentResult:
     """Run each law on a heave sine at each frequency (Fig. 10).
 

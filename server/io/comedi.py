@@ -28,7 +28,7 @@ from typing import Any
 import numpy.typing as npt
 
 from server.errors import HardwareError
-from server.io import _libcomedi as C
+from server.io import _libcomedi as libcomedi
 from server.io.hardware import HardwareInterface
 from server.model.params import RobotParams
 
@@ -45,7 +45,7 @@ class ComediHardware(HardwareInterface):
         library: shared library to load when ``lib`` is None.
     """
 
-    def __init__(self, params: RobotParams, *, lib: Any = None, library: str = C.LIBRARY) -> None:
+    def __init__(self, params: RobotParams, *, lib: Any = None, library: str = libcomedi.LIBRARY) -> None:
         super().__init__(params)
         self._given_lib = lib
         self._library = library
@@ -64,14 +64,14 @@ class ComediHardware(HardwareInterface):
 
     # -- primitives ----------------------------------------------------------------------------
     def _open(self) -> None:
-        self._lib = self._given_lib if self._given_lib is not None else C.load(self._library)
+        self._lib = self._given_lib if self._given_lib is not None else libcomedi.load(self._library)
         for role, path in self._paths.items():
             if path not in self._handles:
                 self._handles[path] = self._open_device(path, role)
         self._check_ao()
         self._check_counters()
         self._check_dio()
-        self._samples = [C.new_sample() for _ in range(3)]
+        self._samples = [libcomedi.new_sample() for _ in range(3)]
 
     def _close(self) -> None:
         handles, self._handles = self._handles, {}
@@ -83,7 +83,7 @@ class ComediHardware(HardwareInterface):
         handle, sub = self._handles[self._paths["counter"]], hw.counter_subdevice
         for i, chan in enumerate(hw.counter_channels):
             sample = self._samples[i]
-            if lib.comedi_data_read(handle, sub, chan, 0, C.AREF_GROUND, sample) < 0:
+            if lib.comedi_data_read(handle, sub, chan, 0, libcomedi.AREF_GROUND, sample) < 0:
                 raise HardwareError(self._call_failed("comedi_data_read", "counter", sub, chan))
             raw[i] = sample[0]
 
@@ -94,7 +94,7 @@ class ComediHardware(HardwareInterface):
         for i, chan in enumerate(hw.ao_channels):
             code = round((float(volts[i]) - lo) * scale)
             code = 0 if code < 0 else top if code > top else code
-            if lib.comedi_data_write(handle, sub, chan, ranges[i], C.AREF_GROUND, code) < 0:
+            if lib.comedi_data_write(handle, sub, chan, ranges[i], libcomedi.AREF_GROUND, code) < 0:
                 raise HardwareError(self._call_failed("comedi_data_write", "ao", sub, chan))
 
     def _set_amplifiers(self, enabled: bool) -> None:
@@ -133,17 +133,18 @@ class ComediHardware(HardwareInterface):
         hw, drive, lib = self.params.hardware, self.params.drive, self._lib
         path = self._paths["ao"]
         handle = self._handles[path]
-        driver = C.text(lib.comedi_get_driver_name(handle))
+        driver = libcomedi.text(lib.comedi_get_driver_name(handle))
         if hw.ao_driver and driver != hw.ao_driver:
             raise HardwareError(f"{path} runs Comedi driver {driver!r}, expected hardware.ao_driver = "
                                 f"{hw.ao_driver!r} (set it to \"\" to skip this check)")
-        self._check_subdevice("ao", hw.ao_subdevice, (C.SUBD_AO,), hw.ao_channels, "ao_subdevice", "ao_channels")
+        self._check_subdevice("ao", hw.ao_subdevice, (libcomedi.SUBD_AO,), hw.ao_channels, "ao_subdevice",
+                              "ao_channels")
         lo, hi = drive.dac_range
         maxdata = 0
         for i, chan in enumerate(hw.ao_channels):
             index = hw.ao_range
             if index < 0:
-                index = lib.comedi_find_range(handle, hw.ao_subdevice, chan, C.UNIT_VOLT, lo, hi)
+                index = lib.comedi_find_range(handle, hw.ao_subdevice, chan, libcomedi.UNIT_VOLT, lo, hi)
                 if index < 0:
                     raise HardwareError(f"{path} subdevice {hw.ao_subdevice} channel {chan} has no range "
                                         f"covering drive.dac_range [{lo:g}, {hi:g}] V")
@@ -152,7 +153,7 @@ class ComediHardware(HardwareInterface):
                 raise HardwareError(f"{path} subdevice {hw.ao_subdevice} channel {chan} has no range "
                                     f"hardware.ao_range = {index}")
             r = rng.contents
-            if r.unit != C.UNIT_VOLT or abs(r.min - lo) > 1e-9 or abs(r.max - hi) > 1e-9:
+            if r.unit != libcomedi.UNIT_VOLT or abs(r.min - lo) > 1e-9 or abs(r.max - hi) > 1e-9:
                 raise HardwareError(f"{path} subdevice {hw.ao_subdevice} channel {chan} range {index} is "
                                     f"[{r.min:g}, {r.max:g}] (unit {r.unit}), but drive.dac_range is "
                                     f"[{lo:g}, {hi:g}] V: set hardware.ao_range (-1 finds it)")
@@ -168,7 +169,7 @@ class ComediHardware(HardwareInterface):
 
     def _check_counters(self) -> None:
         hw, drive = self.params.hardware, self.params.drive
-        self._check_subdevice("counter", hw.counter_subdevice, (C.SUBD_COUNTER,), hw.counter_channels,
+        self._check_subdevice("counter", hw.counter_subdevice, (libcomedi.SUBD_COUNTER,), hw.counter_channels,
                               "counter_subdevice", "counter_channels")
         handle = self._handles[self._paths["counter"]]
         want = (1 << drive.encoder_counter_bits) - 1
@@ -182,12 +183,12 @@ class ComediHardware(HardwareInterface):
     def _check_dio(self) -> None:
         hw = self.params.hardware
         channels = _output_lines(hw)
-        kind = self._check_subdevice("dio", hw.dio_subdevice, (C.SUBD_DO, C.SUBD_DIO), tuple(channels.values()),
-                                     "dio_subdevice", "/".join(channels))
-        if kind == C.SUBD_DIO:
+        kind = self._check_subdevice("dio", hw.dio_subdevice, (libcomedi.SUBD_DO, libcomedi.SUBD_DIO),
+                                     tuple(channels.values()), "dio_subdevice", "/".join(channels))
+        if kind == libcomedi.SUBD_DIO:
             handle = self._handles[self._paths["dio"]]
             for chan in channels.values():
-                if self._lib.comedi_dio_config(handle, hw.dio_subdevice, chan, C.COMEDI_OUTPUT) < 0:
+                if self._lib.comedi_dio_config(handle, hw.dio_subdevice, chan, libcomedi.COMEDI_OUTPUT) < 0:
                     raise HardwareError(self._call_failed("comedi_dio_config", "dio", hw.dio_subdevice, chan))
 
     def _check_subdevice(self, role: str, sub: int, kinds: tuple[int, ...], channels: tuple[int, ...],
@@ -199,9 +200,9 @@ class ComediHardware(HardwareInterface):
             raise HardwareError(f"hardware.{sub_key} = {sub}, but {path} has {n_sub} subdevices")
         kind = lib.comedi_get_subdevice_type(handle, sub)
         if kind not in kinds:
-            want = " or ".join(C.SUBDEVICE_TYPES[k] for k in kinds)
+            want = " or ".join(libcomedi.SUBDEVICE_TYPES[k] for k in kinds)
             raise HardwareError(f"hardware.{sub_key} = {sub} on {path} is a "
-                                f"{C.SUBDEVICE_TYPES.get(kind, f'type {kind}')} subdevice, expected {want}")
+                                f"{libcomedi.SUBDEVICE_TYPES.get(kind, f'type {kind}')} subdevice, expected {want}")
         n_chan = lib.comedi_get_n_channels(handle, sub)
         for chan in channels:
             if not 0 <= chan < n_chan:
@@ -211,7 +212,7 @@ class ComediHardware(HardwareInterface):
 
     def _strerror(self) -> str:
         try:
-            return C.text(self._lib.comedi_strerror(self._lib.comedi_errno()))
+            return libcomedi.text(self._lib.comedi_strerror(self._lib.comedi_errno()))
         except Exception:  # the message is only decoration; never mask the real failure
             return "unknown error"
 
@@ -231,7 +232,7 @@ def _output_lines(hw: Any) -> dict[str, int]:
     return lines
 
 
-def make_safe(params: RobotParams, *, lib: Any = None, library: str = C.LIBRARY) -> None:
+def make_safe(params: RobotParams, *, lib: Any = None, library: str = libcomedi.LIBRARY) -> None:
     """Open the cards afresh and leave them safe: 0 V on the D/A channels, amplifier enable
     off, brakes engaged (release line low); for the guardian after the loop process died.
 
@@ -242,7 +243,7 @@ def make_safe(params: RobotParams, *, lib: Any = None, library: str = C.LIBRARY)
         HardwareError: a step failed (the first failure named; the others were still tried).
     """
     hw, drive = params.hardware, params.drive
-    lib = lib if lib is not None else C.load(library)
+    lib = lib if lib is not None else libcomedi.load(library)
     errors: list[str] = []
     handles: dict[str, Any] = {}
 
@@ -258,10 +259,10 @@ def make_safe(params: RobotParams, *, lib: Any = None, library: str = C.LIBRARY)
         lo, hi = drive.dac_range
         for chan in hw.ao_channels:
             index = hw.ao_range if hw.ao_range >= 0 else lib.comedi_find_range(ao, hw.ao_subdevice, chan,
-                                                                             C.UNIT_VOLT, lo, hi)
+                                                                             libcomedi.UNIT_VOLT, lo, hi)
             maxdata = lib.comedi_get_maxdata(ao, hw.ao_subdevice, chan)
             code = round((0.0 - lo) * (maxdata + 1) / (hi - lo))
-            if index < 0 or lib.comedi_data_write(ao, hw.ao_subdevice, chan, index, C.AREF_GROUND, code) < 0:
+            if index < 0 or lib.comedi_data_write(ao, hw.ao_subdevice, chan, index, libcomedi.AREF_GROUND, code) < 0:
                 errors.append(f"0 V on {hw.device} subdevice {hw.ao_subdevice} channel {chan}")
     dio = device(hw.dio_device or hw.device)
     if dio:

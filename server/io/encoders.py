@@ -119,10 +119,11 @@ class Encoders:
         self.max_step = largest
         self._refresh()
 
-    def home_to(self, positions: Sequence[float]) -> None:
+    def home_to(self, positions: npt.ArrayLike) -> None:
         """Set the offsets so that the current reading is ``positions`` [m]; marks homed."""
+        target = np.asarray(positions, dtype=np.float64)
         for i in range(3):
-            self._offsets[i] = float(positions[i]) - self._total[i] * self._metres[i]
+            self._offsets[i] = float(target[i]) - self._total[i] * self._metres[i]
         self.homed = True
         self._refresh()
 

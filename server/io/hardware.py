@@ -43,6 +43,7 @@ from __future__ import annotations
 import abc
 import enum
 import math
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -134,14 +135,14 @@ class HardwareInterface(abc.ABC):
     def _set_amplifiers(self, enabled: bool) -> None:
         """Drive the amplifier-enable line; raise on failure."""
 
-    def _set_brakes(self, engaged: bool) -> None:
+    def _set_brakes(self, engaged: bool) -> None:  # noqa: B027 (optional hook: no line, nothing to do)
         """Drive the brake-release line (off: brakes engaged); raise on failure.
 
         Called only when ``hardware.holding_brakes`` is set; a backend without such a line
         keeps this default, which has nothing to drive.
         """
 
-    def _toggle_watchdog(self) -> None:
+    def _toggle_watchdog(self) -> None:  # noqa: B027 (optional hook: no line, nothing to do)
         """Flip the watchdog output (once per :meth:`write`); raise on failure.
 
         A backend without a watchdog output keeps this default, which has nothing to drive.
@@ -309,12 +310,12 @@ class HardwareInterface(abc.ABC):
 
     def home_to(self, positions: npt.ArrayLike) -> None:
         """Set the encoder offsets so that the last reading is ``positions`` [m] (homing)."""
-        self.encoders.home_to(positions)  # type: ignore[arg-type]
+        self.encoders.home_to(positions)
 
-    def set_command(self, volts: npt.ArrayLike) -> None:
+    def set_command(self, volts: Sequence[float] | npt.NDArray[np.float64]) -> None:
         """Set the three commanded volts for the next :meth:`write` [V] (copied)."""
         c = self._command
-        c[0], c[1], c[2] = volts[0], volts[1], volts[2]  # type: ignore[index]
+        c[0], c[1], c[2] = volts[0], volts[1], volts[2]
 
     def read(self, t: float, dt: float) -> Status:
         """Read the encoders. Never raises.
@@ -402,9 +403,9 @@ class HardwareInterface(abc.ABC):
             raise HardwareError(f"{type(self).__name__}.{transition}() needs state {state.value}, "
                                 f"is {self._state.value}")
 
-    def _transition(self, hook: object, name: str) -> None:
+    def _transition(self, hook: Callable[[], object], name: str) -> None:
         try:
-            hook()  # type: ignore[operator]
+            hook()
         except Exception as exc:
             self.last_error = f"{name}: {exc}"
             if isinstance(exc, HardwareError):

@@ -70,14 +70,14 @@ class SimCard:
         except FileNotFoundError:
             pass
         else:
-            resource_tracker.unregister(stale._name, "shared_memory")  # type: ignore[attr-defined]
+            _untrack(stale)
             stale.close()
             _unlink(name)
         try:
             shm = shared_memory.SharedMemory(name, create=True, size=CARD_DTYPE.itemsize)
         except OSError as exc:
             raise HardwareError(f"simulated card block {name!r} cannot be created: {exc}") from exc
-        resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
+        _untrack(shm)
         card = cls(_buffer(shm), shm, owner=True)
         card._init()
         return card
@@ -93,7 +93,7 @@ class SimCard:
             shm = shared_memory.SharedMemory(name)
         except FileNotFoundError:
             raise HardwareError(f"no simulated card block {name!r}: is the loop running?") from None
-        resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
+        _untrack(shm)
         regs = np.ndarray((), CARD_DTYPE, _buffer(shm)) if shm.size >= CARD_DTYPE.itemsize else None
         if regs is None or int(regs["magic"]) != _MAGIC or int(regs["version"]) != _VERSION:
             del regs
@@ -166,6 +166,11 @@ def _buffer(shm: shared_memory.SharedMemory) -> memoryview:
     if buf is None:  # pragma: no cover - only after close()
         raise HardwareError(f"simulated card block {shm.name!r} is closed")
     return buf
+
+
+def _untrack(shm: shared_memory.SharedMemory) -> None:
+    """Take the block off the resource tracker's list (it registers "/" + name on POSIX)."""
+    resource_tracker.unregister("/" + shm.name.lstrip("/"), "shared_memory")
 
 
 def _unlink(name: str) -> None:

@@ -26,6 +26,7 @@ reflected inertia, viscous and Coulomb friction.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -34,9 +35,9 @@ from server.model._kernels import COS, SIN
 
 __all__: list[str] = []  # implementation module
 
-_JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+_JIT: dict[str, Any] = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 # Small helpers are inlined at numba-IR level: no call overhead or array refcounting.
-_INLINE = dict(_JIT, inline="always")
+_INLINE: dict[str, Any] = dict(_JIT, inline="always")
 
 # -- parameter layout -------------------------------------------------------------------
 P_M, P_MX, P_MY, P_MZ, P_IXX, P_IXY, P_IXZ, P_IYY, P_IYZ, P_IZZ = range(10)
@@ -592,8 +593,10 @@ def mass_matrix(kin: np.ndarray, phi: np.ndarray, acc: np.ndarray, vel0: np.ndar
     jw = kin[K_SCR + 5:K_SCR + 8]  # J'_ω rows
     for r in range(3):
         for k in range(3):
-            jv[r, k] = kin[K_R, r] * kin[K_JV, k] + kin[K_R + 1, r] * kin[K_JV + 1, k] + kin[K_R + 2, r] * kin[K_JV + 2, k]
-            jw[r, k] = kin[K_R, r] * kin[K_JW, k] + kin[K_R + 1, r] * kin[K_JW + 1, k] + kin[K_R + 2, r] * kin[K_JW + 2, k]
+            jv[r, k] = (kin[K_R, r] * kin[K_JV, k] + kin[K_R + 1, r] * kin[K_JV + 1, k]
+                        + kin[K_R + 2, r] * kin[K_JV + 2, k])
+            jw[r, k] = (kin[K_R, r] * kin[K_JW, k] + kin[K_R + 1, r] * kin[K_JW + 1, k]
+                        + kin[K_R + 2, r] * kin[K_JW + 2, k])
     m = phi[P_M]
     hx, hy, hz = phi[P_MX], phi[P_MY], phi[P_MZ]
     ixx, ixy, ixz, iyy, iyz, izz = (phi[P_IXX], phi[P_IXY], phi[P_IXZ], phi[P_IYY],

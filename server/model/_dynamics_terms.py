@@ -13,15 +13,16 @@ C[:, j] = Σ_k ṡ_k·B(e_j, e_k) gives C·ṡ = c and Ṁ − 2C skew-symmetric
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
 
-from server.model import _dynamics_kernels as D
+from server.model import _dynamics_kernels as dynamics_kernels
 
 __all__: list[str] = []  # implementation module
 
-_JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+_JIT: dict[str, Any] = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 
 ROUTE_DIRECT, ROUTE_REGRESSOR = 0, 1
 BAD_INPUT = 5  # a non-finite velocity, acceleration or force (FK/KIN codes are 0-4)
@@ -32,7 +33,7 @@ T_M, T_C, T_G, T_F, T_CV = 0, 3, 6, 7, 8
 NT = 9
 
 
-@njit(**D._JIT)
+@njit(**dynamics_kernels._JIT)
 def solve_state(s: np.ndarray, q: np.ndarray, geo: np.ndarray, kin: np.ndarray) -> int:
     """FK warm-started from q (cold −2π/5 if that fails), then every position quantity.
 
@@ -41,15 +42,15 @@ def solve_state(s: np.ndarray, q: np.ndarray, geo: np.ndarray, kin: np.ndarray) 
     g, h, l = geo[0], geo[1], geo[2]
     for i in range(3):
         if not (math.isfinite(s[i]) and math.isfinite(q[i])):
-            return D.FK_NONFINITE
-    status, _ = D.fk(s, q, g, h, l, geo[4], int(geo[5]), kin)
-    if status != D.FK_OK:
+            return dynamics_kernels.FK_NONFINITE
+    status, _ = dynamics_kernels.fk(s, q, g, h, l, geo[4], int(geo[5]), kin)
+    if status != dynamics_kernels.FK_OK:
         for i in range(3):
             q[i] = COLD_Q
-        status, _ = D.fk(s, q, g, h, l, geo[4], int(geo[5]), kin)
-        if status != D.FK_OK:
+        status, _ = dynamics_kernels.fk(s, q, g, h, l, geo[4], int(geo[5]), kin)
+        if status != dynamics_kernels.FK_OK:
             return status
-    return D.kin_fill_joints(s, q, g, h, l, kin)
+    return dynamics_kernels.kin_fill_joints(s, q, g, h, l, kin)
 
 
 @njit(**_JIT)
@@ -62,10 +63,10 @@ def force(route: int, kin: np.ndarray, vel: np.ndarray, phi: np.ndarray, sdd: np
           grav: float, friction: bool, acc: np.ndarray, kbuf: np.ndarray, out: np.ndarray) -> None:
     """F(s, ṡ, s̈) by the chosen route into out (3,)."""
     if route == ROUTE_DIRECT:
-        D.inverse_dynamics(kin, vel, phi, sdd, grav, friction, acc, out)
+        dynamics_kernels.inverse_dynamics(kin, vel, phi, sdd, grav, friction, acc, out)
         return
-    D.regressor(kin, vel, sdd, grav, acc, kbuf, 0)
-    last = D.NPAR if friction else D.DRV0
+    dynamics_kernels.regressor(kin, vel, sdd, grav, acc, kbuf, 0)
+    last = dynamics_kernels.NPAR if friction else dynamics_kernels.DRV0
     for r in range(3):
         acc_r = 0.0
         for c in range(last):
@@ -73,7 +74,7 @@ def force(route: int, kin: np.ndarray, vel: np.ndarray, phi: np.ndarray, sdd: np
         if not friction:
             # Reflected inertias sit between the friction columns: keep them.
             for i in range(3):
-                acc_r += kbuf[r, D.DRV0 + 3 * i] * phi[D.DRV0 + 3 * i]
+                acc_r += kbuf[r, dynamics_kernels.DRV0 + 3 * i] * phi[dynamics_kernels.DRV0 + 3 * i]
         out[r] = acc_r
 
 
@@ -83,7 +84,7 @@ def friction_force(phi: np.ndarray, sd: np.ndarray, out: np.ndarray) -> None:
     for i in range(3):
         v = sd[i]
         sign = 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
-        out[i] = phi[D.DRV0 + 3 * i + 1] * v + phi[D.DRV0 + 3 * i + 2] * sign
+        out[i] = phi[dynamics_kernels.DRV0 + 3 * i + 1] * v + phi[dynamics_kernels.DRV0 + 3 * i + 2] * sign
 
 
 @njit(**_JIT)
@@ -91,7 +92,7 @@ def _velocity_products(route: int, kin: np.ndarray, vel: np.ndarray, phi: np.nda
                        v: np.ndarray, l: float, acc: np.ndarray, kbuf: np.ndarray,
                        zero: np.ndarray, out: np.ndarray) -> None:
     """c(s, v) = F(s, v, 0) without gravity and friction (eq. 18)."""
-    D.vel_fill(kin, v, l, vel)
+    dynamics_kernels.vel_fill(kin, v, l, vel)
     force(route, kin, vel, phi, zero, 0.0, False, acc, kbuf, out)
 
 
@@ -107,22 +108,22 @@ def terms(s: np.ndarray, q: np.ndarray, sd: np.ndarray, geo: np.ndarray, phi: np
         return status
     l, grav = geo[2], geo[3]
     zero = acc[3]
-    tmp = kbuf[0, D.NPAR:D.NPAR + 3]
+    tmp = kbuf[0, dynamics_kernels.NPAR:dynamics_kernels.NPAR + 3]
     for c in range(3):
         zero[c] = 0.0
-    D.vel_zero(vel)
+    dynamics_kernels.vel_zero(vel)
     force(route, kin, vel, phi, zero, grav, False, acc, kbuf, tmp)
     for r in range(3):
         out[r, T_G] = tmp[r]
-    mm = kbuf[:, D.NPAR + 27:D.NPAR + 30]
+    mm = kbuf[:, dynamics_kernels.NPAR + 27:dynamics_kernels.NPAR + 30]
     _mass(route, kin, vel, phi, acc, kbuf, mm)
     for r in range(3):
         for c in range(3):
             # Symmetric to the last bit: controllers may rely on Mᵀ = M exactly.
             out[r, T_M + c] = 0.5 * (mm[r, c] + mm[c, r])
-    e = kbuf[1, D.NPAR:D.NPAR + 3]
+    e = kbuf[1, dynamics_kernels.NPAR:dynamics_kernels.NPAR + 3]
     # Polarisation: bil[j][k] = B(e_j, e_k) (3 diagonal + 3 mixed evaluations of c).
-    bil = kbuf[2, D.NPAR:D.NPAR + 27]
+    bil = kbuf[2, dynamics_kernels.NPAR:dynamics_kernels.NPAR + 27]
     for j in range(3):
         for c in range(3):
             e[c] = 1.0 if c == j else 0.0
@@ -162,7 +163,7 @@ def inverse(s: np.ndarray, q: np.ndarray, sd: np.ndarray, sdd: np.ndarray, geo: 
     status = solve_state(s, q, geo, kin)
     if status != 0:
         return status
-    D.vel_fill(kin, sd, geo[2], vel)
+    dynamics_kernels.vel_fill(kin, sd, geo[2], vel)
     force(route, kin, vel, phi, sdd, geo[3], friction, acc, kbuf, out)
     return 0
 
@@ -179,17 +180,17 @@ def forward(s: np.ndarray, q: np.ndarray, sd: np.ndarray, f: np.ndarray, geo: np
         return status
     rhs = mm[:, 3]
     zero = acc[3]
-    tmp = kbuf[1, D.NPAR:D.NPAR + 3]
+    tmp = kbuf[1, dynamics_kernels.NPAR:dynamics_kernels.NPAR + 3]
     for c in range(3):
         zero[c] = 0.0
-    D.vel_fill(kin, sd, geo[2], vel)
+    dynamics_kernels.vel_fill(kin, sd, geo[2], vel)
     force(route, kin, vel, phi, zero, geo[3], friction, acc, kbuf, tmp)
     for r in range(3):
         rhs[r] = f[r] - tmp[r]
     _mass(route, kin, vel, phi, acc, kbuf, mm)
-    det = D._solve3_rows(mm, 0, rhs, out)
+    det = dynamics_kernels._solve3_rows(mm, 0, rhs, out)
     if det == 0.0 or not math.isfinite(det):
-        return D.KIN_SINGULAR
+        return dynamics_kernels.KIN_SINGULAR
     return 0
 
 
@@ -197,14 +198,14 @@ def forward(s: np.ndarray, q: np.ndarray, sd: np.ndarray, f: np.ndarray, geo: np
 def _mass(route: int, kin: np.ndarray, vel: np.ndarray, phi: np.ndarray, acc: np.ndarray,
           kbuf: np.ndarray, mm: np.ndarray) -> None:
     """M into mm[:, :3] by the route (eq. 14: M_k = K(s, 0, e_k)·Φ − G)."""
-    D.vel_zero(vel)
+    dynamics_kernels.vel_zero(vel)
     if route == ROUTE_DIRECT:
-        D.mass_matrix(kin, phi, acc, vel, mm)
+        dynamics_kernels.mass_matrix(kin, phi, acc, vel, mm)
         return
     zero = acc[3]
-    e = kbuf[0, D.NPAR:D.NPAR + 3]
-    g0 = kbuf[1, D.NPAR:D.NPAR + 3]
-    tmp = kbuf[2, D.NPAR:D.NPAR + 3]
+    e = kbuf[0, dynamics_kernels.NPAR:dynamics_kernels.NPAR + 3]
+    g0 = kbuf[1, dynamics_kernels.NPAR:dynamics_kernels.NPAR + 3]
+    tmp = kbuf[2, dynamics_kernels.NPAR:dynamics_kernels.NPAR + 3]
     for c in range(3):
         zero[c] = 0.0
     force(route, kin, vel, phi, zero, 0.0, False, acc, kbuf, g0)
@@ -243,14 +244,14 @@ def energy(s: np.ndarray, q: np.ndarray, sd: np.ndarray, geo: np.ndarray, phi: n
     status = solve_state(s, q, geo, kin)
     if status != 0:
         return status
-    D.vel_zero(vel)
-    D.mass_matrix(kin, phi, acc, vel, mm)
+    dynamics_kernels.vel_zero(vel)
+    dynamics_kernels.mass_matrix(kin, phi, acc, vel, mm)
     t = 0.0
     for r in range(3):
         for c in range(3):
             t += sd[r] * mm[r, c] * sd[c]
     out[0] = 0.5 * t
-    out[1] = D.potential(kin, phi, geo[3])
+    out[1] = dynamics_kernels.potential(kin, phi, geo[3])
     return 0
 
 
@@ -261,9 +262,9 @@ def regressor_batch(s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, geo: np.ndar
 
     geo = (g, h, l, gravity, tol, max_iter[, q1, q2, q3 first guess]).
     """
-    kin = np.zeros((D.NK, 6))
-    D.init_kin(kin)
-    vel = np.zeros((D.NV, 3))
+    kin = np.zeros((dynamics_kernels.NK, 6))
+    dynamics_kernels.init_kin(kin)
+    vel = np.zeros((dynamics_kernels.NV, 3))
     acc = np.zeros((4, 3))
     q = np.full(3, COLD_Q)
     if geo.shape[0] >= 9:
@@ -276,10 +277,10 @@ def regressor_batch(s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, geo: np.ndar
         status[n] = st
         if st != 0:
             for r in range(3):
-                for c in range(D.NPAR):
+                for c in range(dynamics_kernels.NPAR):
                     out[3 * n + r, c] = math.nan
             for i in range(3):
                 q[i] = COLD_Q
             continue
-        D.vel_fill(kin, sd[n], geo[2], vel)
-        D.regressor(kin, vel, sdd[n], geo[3], acc, out, 3 * n)
+        dynamics_kernels.vel_fill(kin, sd[n], geo[2], vel)
+        dynamics_kernels.regressor(kin, vel, sdd[n], geo[3], acc, out, 3 * n)

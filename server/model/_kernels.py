@@ -15,6 +15,7 @@ e_β = Rz(α)·ŷ.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -27,7 +28,7 @@ SIN = np.array([0.0, math.sqrt(3.0) / 2.0, -math.sqrt(3.0) / 2.0])
 # Reason codes of `reach_code`; `server.model.workspace` turns them into messages.
 OK, HEAVE, ROLL, PITCH, ASSEMBLY, STROKE, ROD_ANGLE, JOINT_CONE, SINGULAR, NONFINITE = range(10)
 
-_JIT = dict(cache=True, nogil=True, fastmath=False)
+_JIT: dict[str, Any] = dict(cache=True, nogil=True, fastmath=False)
 
 
 @njit(**_JIT)

@@ -17,17 +17,18 @@ End stops at the stroke limits: unilateral spring–dampers on the slider coordi
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
 
-from server.model import _dynamics_kernels as D
-from server.model import _dynamics_terms as T
+from server.model import _dynamics_kernels as dynamics_kernels
+from server.model import _dynamics_terms as terms
 
 __all__: list[str] = []  # implementation module; the public API is server.model.simulator
 
-_JIT = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
-_INLINE = dict(_JIT, inline="always")
+_JIT: dict[str, Any] = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+_INLINE: dict[str, Any] = dict(_JIT, inline="always")
 
 # -- sim parameter vector sp (the first six entries are the `geo` of solve_state) --------
 SP_DAC_LO, SP_DAC_HI, SP_DAC_CODES, SP_AMP_GAIN, SP_I_PEAK, SP_F_PER_A = 6, 7, 8, 9, 10, 11
@@ -46,23 +47,23 @@ STEP_OK = 0
 # about as much as the arithmetic of these small kernels; so the evaluation uses copies of
 # the dynamics kernels that numba inlines here (only here: inlining them everywhere would
 # multiply the compile time of every caller). Same source, same arithmetic, same results.
-_INLINE_COPY = dict(_INLINE, cache=False)  # never compiled on their own
-_fk = njit(**_INLINE_COPY)(D.fk.py_func)
-_kin_fill_joints = njit(**_INLINE_COPY)(D.kin_fill_joints.py_func)
-_vel_fill = njit(**_INLINE_COPY)(D.vel_fill.py_func)
-_inverse_dynamics = njit(**_INLINE_COPY)(D.inverse_dynamics.py_func)
-_mass_matrix = njit(**_INLINE_COPY)(D.mass_matrix.py_func)
+_INLINE_COPY: dict[str, Any] = dict(_INLINE, cache=False)  # never compiled on their own
+_fk = njit(**_INLINE_COPY)(dynamics_kernels.fk.py_func)
+_kin_fill_joints = njit(**_INLINE_COPY)(dynamics_kernels.kin_fill_joints.py_func)
+_vel_fill = njit(**_INLINE_COPY)(dynamics_kernels.vel_fill.py_func)
+_inverse_dynamics = njit(**_INLINE_COPY)(dynamics_kernels.inverse_dynamics.py_func)
+_mass_matrix = njit(**_INLINE_COPY)(dynamics_kernels.mass_matrix.py_func)
 
 
 @njit(**_INLINE)
 def _solve_state(s: np.ndarray, q: np.ndarray, sp: np.ndarray, kin: np.ndarray) -> int:
-    """T.solve_state: warm FK from q, then the kinematics; the rare cold restart is not inlined."""
+    """terms.solve_state: warm FK from q, then the kinematics; the rare cold restart is not inlined."""
     for i in range(3):
         if not (math.isfinite(s[i]) and math.isfinite(q[i])):
-            return D.FK_NONFINITE
+            return dynamics_kernels.FK_NONFINITE
     status, _ = _fk(s, q, sp[0], sp[1], sp[2], sp[4], int(sp[5]), kin)
-    if status != D.FK_OK:
-        return T.solve_state(s, q, sp, kin)
+    if status != dynamics_kernels.FK_OK:
+        return terms.solve_state(s, q, sp, kin)
     return _kin_fill_joints(s, q, sp[0], sp[1], sp[2], kin)
 
 
@@ -122,8 +123,9 @@ def accel(s: np.ndarray, sd: np.ndarray, q: np.ndarray, f: np.ndarray, x: np.nda
         # First-order predictor of the rod angles from the previous evaluation, q += J_q·Δs,
         # so that one Newton update reaches the tolerance (J_q is 0 before the first one).
         for i in range(3):
-            q[i] += (kin[D.K_JQ + i, 0] * (s[0] - kin[D.K_S, 0]) + kin[D.K_JQ + i, 1] * (s[1] - kin[D.K_S, 1])
-                     + kin[D.K_JQ + i, 2] * (s[2] - kin[D.K_S, 2]))
+            q[i] += (kin[dynamics_kernels.K_JQ + i, 0] * (s[0] - kin[dynamics_kernels.K_S, 0])
+                     + kin[dynamics_kernels.K_JQ + i, 1] * (s[1] - kin[dynamics_kernels.K_S, 1])
+                     + kin[dynamics_kernels.K_JQ + i, 2] * (s[2] - kin[dynamics_kernels.K_S, 2]))
         st = _solve_state(s, q, sp, kin)
         if st != 0:
             return st
@@ -135,22 +137,22 @@ def accel(s: np.ndarray, sd: np.ndarray, q: np.ndarray, f: np.ndarray, x: np.nda
     zero[2] = 0.0
     bias = mm[:, 3]
     _inverse_dynamics(kin, vel, phi, zero, sp[3], False, acc, bias)  # c + G
-    rhs = kin[D.K_SCR + 1]
+    rhs = kin[dynamics_kernels.K_SCR + 1]
     for i in range(3):
         r = f[i] - bias[i] + _stop_force(s[i], sd[i], sp)
         if sp[SP_FRICTION] != 0.0 and x[X_STUCK + i] == 0.0:
-            r -= phi[D.DRV0 + 3 * i + 1] * sd[i] + phi[D.DRV0 + 3 * i + 2] * x[X_DIR + i]
+            r -= phi[dynamics_kernels.DRV0 + 3 * i + 1] * sd[i] + phi[dynamics_kernels.DRV0 + 3 * i + 2] * x[X_DIR + i]
         rhs[i] = r
-    sys = kin[D.K_SCR + 2:D.K_SCR + 5]
-    b = kin[D.K_SCR + 5]
+    sys = kin[dynamics_kernels.K_SCR + 2:dynamics_kernels.K_SCR + 5]
+    b = kin[dynamics_kernels.K_SCR + 5]
     for i in range(3):
         stuck = x[X_STUCK + i] != 0.0
         for j in range(3):
             sys[i, j] = (1.0 if i == j else 0.0) if stuck else mm[i, j]
         b[i] = 0.0 if stuck else rhs[i]
-    det = D._solve3_rows(sys, 0, b, out)
+    det = dynamics_kernels._solve3_rows(sys, 0, b, out)
     if det == 0.0 or not math.isfinite(det):
-        return D.KIN_SINGULAR
+        return dynamics_kernels.KIN_SINGULAR
     for i in range(3):
         if x[X_STUCK + i] != 0.0:
             out[i] = 0.0
@@ -184,12 +186,12 @@ def _release(x: np.ndarray, sp: np.ndarray, hold: np.ndarray) -> bool:
 # call pair (an atomic each): measured, that bookkeeping took more than half of a
 # derivative evaluation (543 -> 227 ns; the warm FK check alone 116 -> 10 ns). Without the
 # runtime, an allocation here would fail to compile rather than leak.
-_NO_NRT = dict(_JIT, _nrt=False)
+_NO_NRT: dict[str, Any] = dict(_JIT, _nrt=False)
 
 # Fused multiply-adds and reassociation in the substep (the evaluation is inlined into it):
 # rounding-level changes only, far below the FK tolerance and the energy budget. No
 # nnan/ninf: the non-finite checks of the FK and the solve must keep working.
-_FAST = dict(_JIT, fastmath={"contract", "nsz", "reassoc", "arcp"}, _nrt=False)
+_FAST: dict[str, Any] = dict(_JIT, fastmath={"contract", "nsz", "reassoc", "arcp"}, _nrt=False)
 
 
 @njit(**_FAST)
@@ -384,7 +386,7 @@ def _period(x: np.ndarray, sp: np.ndarray, phi: np.ndarray, volts: np.ndarray, n
         if st != 0:
             return st
         m1 = _contact_mask(x, sp)
-        if m1 != m0 and (m1 & ~m0) != 0 or (m0 != 0 and _moving_contact(x, sp, m1)):
+        if (m1 != m0 and (m1 & ~m0) != 0) or (m0 != 0 and _moving_contact(x, sp, m1)):
             for i in range(NX):
                 x[i] = saved[0, i]
             st = _refined(x, h, sp, phi, kin, vel, acc, mm, rk, saved)

@@ -46,8 +46,8 @@ import numpy as np
 import numpy.typing as npt
 
 from server.errors import ConvergenceError, DynamicsError, SingularityError
-from server.model import _dynamics_kernels as D
-from server.model import _dynamics_terms as T
+from server.model import _dynamics_kernels as dynamics_kernels
+from server.model import _dynamics_terms as terms
 from server.model.kinematics import FKSolution
 from server.model.params import Geometry, RobotParams
 
@@ -86,7 +86,7 @@ STANDARD_PARAMETER_UNITS: tuple[str, ...] = (
 )
 
 _FK_TOL, _FK_MAX_ITER = 1e-12, 50
-_ROUTES = {"direct": T.ROUTE_DIRECT, "regressor": T.ROUTE_REGRESSOR}
+_ROUTES = {"direct": terms.ROUTE_DIRECT, "regressor": terms.ROUTE_REGRESSOR}
 
 
 def _ro(a: np.ndarray) -> Array:
@@ -142,40 +142,44 @@ def _vec3(x: npt.ArrayLike, name: str, unit: str) -> Array:
 
 
 def _raise(status: int, s: Array, what: str = "velocity/acceleration/force") -> None:
-    if status == D.FK_MAXITER:
+    if status == dynamics_kernels.FK_MAXITER:
         raise ConvergenceError(f"forward kinematics of sliders {s.tolist()} m did not converge; the "
                                f"slider set is likely outside the assembly region")
-    if status in (D.FK_SINGULAR, D.KIN_SINGULAR):
+    if status in (dynamics_kernels.FK_SINGULAR, dynamics_kernels.KIN_SINGULAR):
         raise SingularityError(f"sliders {s.tolist()} m: singular configuration, the dynamics "
                                f"in slider coordinates are not defined there")
-    if status == D.FK_NONFINITE:
+    if status == dynamics_kernels.FK_NONFINITE:
         raise DynamicsError(f"sliders must be finite [m], got {s.tolist()}")
     raise DynamicsError(f"{what} must be finite (m/s, m/s^2, N)")
 
 
 # -- regressor ------------------------------------------------------------------------------
-def regressor(geometry: RobotParams | Geometry, s: npt.ArrayLike, sd: npt.ArrayLike,
-              sdd: npt.ArrayLike, *, pose: FKSolution | None = None,
+def regressor(geometry: RobotParams | Geometry, sliders: npt.ArrayLike, velocity: npt.ArrayLike,
+              acceleration: npt.ArrayLike, *, pose: FKSolution | None = None,
               gravity: float | None = None) -> Array:
     """K(s, ṡ, s̈) with K·Φ = F (eq. 12), shape (3, 34), friction columns included.
 
     Args:
         geometry: the robot (RobotParams gives its gravity) or its Geometry.
-        s, sd, sdd: slider positions [m], velocities [m/s], accelerations [m/s²].
+        sliders, velocity, acceleration: slider heights s [m], velocity ṡ [m/s] and
+            acceleration s̈ [m/s²].
         pose: FK solution at s (skips the Newton iteration).
         gravity: overrides the gravity [m/s²] (default: the robot's, or 9.81).
     """
-    geo_obj, grav = _split(geometry, gravity)
-    sv, sdv, sddv = _vec3(s, "s", "m"), _vec3(sd, "sd", "m/s"), _vec3(sdd, "sdd", "m/s^2")
+    _, grav = _split(geometry, gravity)
+    sv, sdv, sddv = (_vec3(sliders, "sliders", "m"), _vec3(velocity, "velocity", "m/s"),
+                     _vec3(acceleration, "acceleration", "m/s^2"))
     out = regressor_batch(geometry, sv[None], sdv[None], sddv[None], gravity=grav,
                           guess=None if pose is None else pose.rod_angles)
     return out
 
 
-def regressor_batch(geometry: RobotParams | Geometry, S: npt.ArrayLike, SD: npt.ArrayLike,
-                    SDD: npt.ArrayLike, *, gravity: float | None = None,
+def regressor_batch(geometry: RobotParams | Geometry, sliders: npt.ArrayLike, velocity: npt.ArrayLike,
+                    acceleration: npt.ArrayLike, *, gravity: float | None = None,
                     guess: npt.ArrayLike | None = None) -> Array:
-    """Stacked regressor of N states: rows 3k..3k+2 are K(S[k], SD[k], SDD[k]); (3N, 34).
+    """Stacked regressor of N states (3N, 34): rows 3k..3k+2 are K(s_k, ṡ_k, s̈_k).
+
+    ``sliders``, ``velocity`` and ``acceleration`` are (N, 3) [m, m/s, m/s²].
 
     FK is warm-started from the previous row (from ``guess`` rod angles [rad] for the first),
     so a sampled trajectory costs about a microsecond per state.
@@ -185,18 +189,19 @@ def regressor_batch(geometry: RobotParams | Geometry, S: npt.ArrayLike, SD: npt.
         ConvergenceError, SingularityError: a slider set cannot be assembled or is singular.
     """
     geo_obj, grav = _split(geometry, gravity)
-    arrays = [np.ascontiguousarray(np.atleast_2d(np.asarray(x, dtype=np.float64))) for x in (S, SD, SDD)]
+    arrays = [np.ascontiguousarray(np.atleast_2d(np.asarray(x, dtype=np.float64)))
+              for x in (sliders, velocity, acceleration)]
     shape = arrays[0].shape
     if len(shape) != 2 or shape[1] != 3 or any(a.shape != shape for a in arrays):
-        raise DynamicsError(f"S, SD, SDD must all have shape (N, 3) [m, m/s, m/s^2], got "
+        raise DynamicsError(f"sliders, velocity, acceleration must all have shape (N, 3) [m, m/s, m/s^2], got "
                             f"{[a.shape for a in arrays]}")
     n = shape[0]
-    out = np.empty((3 * n, D.NPAR))
+    out = np.empty((3 * n, dynamics_kernels.NPAR))
     status = np.zeros(n, dtype=np.int64)
     geo = _geo(geo_obj, grav)
     if guess is not None:
         geo = np.append(geo, np.asarray(guess, dtype=np.float64))
-    T.regressor_batch(arrays[0], arrays[1], arrays[2], geo, out, status)
+    terms.regressor_batch(arrays[0], arrays[1], arrays[2], geo, out, status)
     bad = np.flatnonzero(status)
     if bad.size:
         k = int(bad[0])
@@ -244,8 +249,8 @@ class BaseParameters:
     def from_standard(self, phi: npt.ArrayLike) -> Array:
         """φ_b = T·Φ from a standard vector (34)."""
         p = np.asarray(phi, dtype=np.float64)
-        if p.shape != (D.NPAR,):
-            raise DynamicsError(f"standard parameters must be {D.NPAR} values, got shape {p.shape}")
+        if p.shape != (dynamics_kernels.NPAR,):
+            raise DynamicsError(f"standard parameters must be {dynamics_kernels.NPAR} values, got shape {p.shape}")
         return self.transform @ p
 
     def to_standard(self, phi_base: npt.ArrayLike) -> Array:
@@ -253,7 +258,7 @@ class BaseParameters:
         b = np.asarray(phi_base, dtype=np.float64)
         if b.shape != (self.count,):
             raise DynamicsError(f"base parameters must be {self.count} values, got shape {b.shape}")
-        phi = np.zeros(D.NPAR)
+        phi = np.zeros(dynamics_kernels.NPAR)
         phi[list(self.independent)] = b
         return phi
 
@@ -264,7 +269,7 @@ class BaseParameters:
     def table(self) -> str:
         """One line per base parameter: index, name, combination."""
         return "\n".join(f"{i + 1:3d}  {n:<14} {d}" for i, (n, d) in
-                         enumerate(zip(self.names, self.descriptions)))
+                         enumerate(zip(self.names, self.descriptions, strict=True)))
 
 
 def _sample_states(params_or_geometry: RobotParams | Geometry, n: int, rng: np.random.Generator
@@ -318,7 +323,8 @@ def base_parameters(params_or_geometry: RobotParams | Geometry, *, n_states: int
             (the sample does not excite the model; raise n_states).
     """
     if n_states < 12:
-        raise DynamicsError(f"n_states must be >= 12 (the regressor has {D.NPAR} columns), got {n_states}")
+        raise DynamicsError(f"n_states must be >= 12 (the regressor has {dynamics_kernels.NPAR} columns), "
+                            f"got {n_states}")
     rng = np.random.default_rng(seed)
     s = _sample_states(params_or_geometry, n_states, rng)
     sd = rng.normal(0.0, 0.3, size=s.shape)
@@ -330,7 +336,7 @@ def base_parameters(params_or_geometry: RobotParams | Geometry, *, n_states: int
     rank = int(np.sum(sv > tol * sv[0]))
     basis: list[Array] = []
     independent: list[int] = []
-    for j in range(D.NPAR):
+    for j in range(dynamics_kernels.NPAR):
         if norms[j] == 0.0:
             continue
         r = wn[:, j].copy()
@@ -343,10 +349,10 @@ def base_parameters(params_or_geometry: RobotParams | Geometry, *, n_states: int
     if len(independent) != rank:
         raise DynamicsError(f"base parameters: greedy selection found {len(independent)} columns but "
                             f"the stacked regressor has rank {rank}; increase n_states")
-    dependent = [j for j in range(D.NPAR) if j not in independent]
+    dependent = [j for j in range(dynamics_kernels.NPAR) if j not in independent]
     beta = np.linalg.lstsq(w[:, independent], w[:, dependent], rcond=None)[0]
     beta[np.abs(beta) < 1e-9 * max(1.0, np.abs(beta).max(initial=0.0))] = 0.0
-    transform = np.zeros((rank, D.NPAR))
+    transform = np.zeros((rank, dynamics_kernels.NPAR))
     transform[np.arange(rank), independent] = 1.0
     transform[:, dependent] = beta
     names = tuple(STANDARD_PARAMETER_NAMES[j] for j in independent)
@@ -421,8 +427,8 @@ class DynamicModel:
     def __init__(self, geometry: Geometry, phi: npt.ArrayLike, *, gravity: float = DEFAULT_GRAVITY,
                  route: Route = "direct", base: BaseParameters | None = None) -> None:
         p = np.array(phi, dtype=np.float64)
-        if p.shape != (D.NPAR,):
-            raise DynamicsError(f"phi must have {D.NPAR} standard parameters, got shape {p.shape}")
+        if p.shape != (dynamics_kernels.NPAR,):
+            raise DynamicsError(f"phi must have {dynamics_kernels.NPAR} standard parameters, got shape {p.shape}")
         if not np.all(np.isfinite(p)):
             bad = STANDARD_PARAMETER_NAMES[int(np.flatnonzero(~np.isfinite(p))[0])]
             raise DynamicsError(f"parameter '{bad}' must be finite")
@@ -437,13 +443,13 @@ class DynamicModel:
         self._g = float(gravity)
         self._geo = _geo(geometry, self._g)
         self._route = _ROUTES[route]
-        self._kin = np.zeros((D.NK, 6))
-        D.init_kin(self._kin)
-        self._vel = np.zeros((D.NV, 3))
+        self._kin = np.zeros((dynamics_kernels.NK, 6))
+        dynamics_kernels.init_kin(self._kin)
+        self._vel = np.zeros((dynamics_kernels.NV, 3))
         self._acc = np.zeros((4, 3))
-        self._kbuf = np.zeros((3, D.NPAR + 30))
+        self._kbuf = np.zeros((3, dynamics_kernels.NPAR + 30))
         self._mm = np.zeros((3, 4))
-        self._q = np.full(3, T.COLD_Q)
+        self._q = np.full(3, terms.COLD_Q)
 
     @classmethod
     def from_params(cls, params: RobotParams, *, route: Route = "direct") -> DynamicModel:
@@ -478,50 +484,52 @@ class DynamicModel:
             self._q[:] = pose.rod_angles
 
     # -- terms of eq. 11 ------------------------------------------------------------------
-    def terms(self, s: npt.ArrayLike, sd: npt.ArrayLike, *, pose: FKSolution | None = None) -> DynamicTerms:
+    def terms(self, sliders: npt.ArrayLike, velocity: npt.ArrayLike, *,
+              pose: FKSolution | None = None) -> DynamicTerms:
         """M, C, G, friction and C·ṡ in one compiled call (for controllers)."""
-        sv, sdv = _vec3(s, "s", "m"), _vec3(sd, "sd", "m/s")
+        sv, sdv = _vec3(sliders, "sliders", "m"), _vec3(velocity, "velocity", "m/s")
         self._guess(pose)
-        out = np.empty((3, T.NT))
-        st = T.terms(sv, self._q, sdv, self._geo, self._phi, self._route, self._kin, self._vel,
-                     self._acc, self._kbuf, out)
+        out = np.empty((3, terms.NT))
+        st = terms.terms(sv, self._q, sdv, self._geo, self._phi, self._route, self._kin, self._vel,
+                         self._acc, self._kbuf, out)
         if st:
-            _raise(st, sv, "sd")
+            _raise(st, sv, "velocity")
         out.setflags(write=False)
-        return DynamicTerms(out[:, T.T_M:T.T_M + 3], out[:, T.T_C:T.T_C + 3], out[:, T.T_G],
-                            out[:, T.T_F], out[:, T.T_CV])
+        return DynamicTerms(out[:, terms.T_M:terms.T_M + 3], out[:, terms.T_C:terms.T_C + 3], out[:, terms.T_G],
+                            out[:, terms.T_F], out[:, terms.T_CV])
 
-    def mass_matrix(self, s: npt.ArrayLike, *, pose: FKSolution | None = None) -> Array:
+    def mass_matrix(self, sliders: npt.ArrayLike, *, pose: FKSolution | None = None) -> Array:
         """M(s) [kg] (eqs. 14–17), symmetric positive definite."""
-        sv = _vec3(s, "s", "m")
+        sv = _vec3(sliders, "sliders", "m")
         self._guess(pose)
         out = np.empty((3, 3))
-        st = T.mass(sv, self._q, self._geo, self._phi, self._route, self._kin, self._vel,
-                    self._acc, self._kbuf, out)
+        st = terms.mass(sv, self._q, self._geo, self._phi, self._route, self._kin, self._vel,
+                        self._acc, self._kbuf, out)
         if st:
             _raise(st, sv)
         return _ro(out)
 
-    def coriolis_matrix(self, s: npt.ArrayLike, sd: npt.ArrayLike, *,
+    def coriolis_matrix(self, sliders: npt.ArrayLike, velocity: npt.ArrayLike, *,
                         pose: FKSolution | None = None) -> Array:
         """C(s, ṡ) [kg/s], Christoffel form: C·ṡ = velocity-product forces, Ṁ − 2C skew."""
-        return self.terms(s, sd, pose=pose).C
+        return self.terms(sliders, velocity, pose=pose).C
 
-    def coriolis(self, s: npt.ArrayLike, sd: npt.ArrayLike, *, pose: FKSolution | None = None) -> Array:
+    def coriolis(self, sliders: npt.ArrayLike, velocity: npt.ArrayLike, *,
+                 pose: FKSolution | None = None) -> Array:
         """Velocity-product forces C(s, ṡ)·ṡ [N] (eq. 18)."""
-        sv, sdv = _vec3(s, "s", "m"), _vec3(sd, "sd", "m/s")
+        sv, sdv = _vec3(sliders, "sliders", "m"), _vec3(velocity, "velocity", "m/s")
         return self._inverse(sv, sdv, np.zeros(3), pose, False, 0.0)
 
-    def gravity(self, s: npt.ArrayLike, *, pose: FKSolution | None = None) -> Array:
+    def gravity(self, sliders: npt.ArrayLike, *, pose: FKSolution | None = None) -> Array:
         """G(s) [N] (eq. 13): slider forces that hold the robot at rest."""
-        sv = _vec3(s, "s", "m")
+        sv = _vec3(sliders, "sliders", "m")
         return self._inverse(sv, np.zeros(3), np.zeros(3), pose, False, self._g)
 
-    def friction(self, sd: npt.ArrayLike) -> Array:
+    def friction(self, velocity: npt.ArrayLike) -> Array:
         """Viscous + Coulomb friction fv·ṡ + fc·sign(ṡ) at each slider [N]."""
-        sdv = _vec3(sd, "sd", "m/s")
+        sdv = _vec3(velocity, "velocity", "m/s")
         out = np.empty(3)
-        T.friction_force(self._phi, sdv, out)
+        terms.friction_force(self._phi, sdv, out)
         return _ro(out)
 
     # -- inverse and forward dynamics -----------------------------------------------------
@@ -533,49 +541,53 @@ class DynamicModel:
         if grav != self._g:
             geo = geo.copy()
             geo[3] = grav
-        st = T.inverse(s, self._q, sd, sdd, geo, self._phi, self._route, friction, self._kin,
-                       self._vel, self._acc, self._kbuf, out)
+        st = terms.inverse(s, self._q, sd, sdd, geo, self._phi, self._route, friction, self._kin,
+                           self._vel, self._acc, self._kbuf, out)
         if st:
-            _raise(st, s, "sd and sdd")
+            _raise(st, s, "velocity and acceleration")
         return _ro(out)
 
-    def inverse_dynamics(self, s: npt.ArrayLike, sd: npt.ArrayLike, sdd: npt.ArrayLike, *,
-                         pose: FKSolution | None = None, friction: bool = True) -> Array:
+    def inverse_dynamics(self, sliders: npt.ArrayLike, velocity: npt.ArrayLike, acceleration: npt.ArrayLike,
+                         *, pose: FKSolution | None = None, friction: bool = True) -> Array:
         """F = M(s)·s̈ + C(s, ṡ)·ṡ + G(s) (+ friction) [N] (eq. 11).
 
         Args:
-            s, sd, sdd: slider positions [m], velocities [m/s], accelerations [m/s²].
+            sliders, velocity, acceleration: slider heights s [m], velocity ṡ [m/s] and
+                acceleration s̈ [m/s²].
             pose: FK solution at s (skips the Newton iteration).
             friction: include fv·ṡ + fc·sign(ṡ).
         """
-        sv, sdv, sddv = _vec3(s, "s", "m"), _vec3(sd, "sd", "m/s"), _vec3(sdd, "sdd", "m/s^2")
+        sv, sdv, sddv = (_vec3(sliders, "sliders", "m"), _vec3(velocity, "velocity", "m/s"),
+                         _vec3(acceleration, "acceleration", "m/s^2"))
         return self._inverse(sv, sdv, sddv, pose, friction, self._g)
 
-    def forward_dynamics(self, s: npt.ArrayLike, sd: npt.ArrayLike, F: npt.ArrayLike, *,
+    def forward_dynamics(self, sliders: npt.ArrayLike, velocity: npt.ArrayLike, forces: npt.ArrayLike, *,
                          pose: FKSolution | None = None, friction: bool = True) -> Array:
         """s̈ = M⁻¹·(F − C·ṡ − G − friction) [m/s²] for slider forces F [N].
 
         Friction uses sign(ṡ) (0 at rest); sticking is the simulator's business.
         """
-        sv, sdv, fv = _vec3(s, "s", "m"), _vec3(sd, "sd", "m/s"), _vec3(F, "F", "N")
+        sv, sdv, fv = (_vec3(sliders, "sliders", "m"), _vec3(velocity, "velocity", "m/s"),
+                       _vec3(forces, "forces", "N"))
         self._guess(pose)
         out = np.empty(3)
-        st = T.forward(sv, self._q, sdv, fv, self._geo, self._phi, self._route, friction,
-                       self._kin, self._vel, self._acc, self._kbuf, self._mm, out)
+        st = terms.forward(sv, self._q, sdv, fv, self._geo, self._phi, self._route, friction,
+                           self._kin, self._vel, self._acc, self._kbuf, self._mm, out)
         if st:
-            _raise(st, sv, "sd and F")
+            _raise(st, sv, "velocity and forces")
         return _ro(out)
 
-    def energy(self, s: npt.ArrayLike, sd: npt.ArrayLike, *, pose: FKSolution | None = None) -> Energy:
+    def energy(self, sliders: npt.ArrayLike, velocity: npt.ArrayLike, *,
+               pose: FKSolution | None = None) -> Energy:
         """Kinetic (½ṡᵀMṡ, reflected rotor inertia included) and potential energy [J].
 
         For an identified model the potential is defined up to a constant.
         """
-        sv, sdv = _vec3(s, "s", "m"), _vec3(sd, "sd", "m/s")
+        sv, sdv = _vec3(sliders, "sliders", "m"), _vec3(velocity, "velocity", "m/s")
         self._guess(pose)
         out = np.empty(2)
-        st = T.energy(sv, self._q, sdv, self._geo, self._phi, self._kin, self._vel, self._acc,
-                      self._mm, out)
+        st = terms.energy(sv, self._q, sdv, self._geo, self._phi, self._kin, self._vel, self._acc,
+                          self._mm, out)
         if st:
-            _raise(st, sv, "sd")
+            _raise(st, sv, "velocity")
         return Energy(float(out[0]), float(out[1]))

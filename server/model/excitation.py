@@ -64,7 +64,7 @@ class FourierExcitation:
         k = np.arange(2, harmonics + 1)
         a = np.concatenate([-f[0].sum(axis=1, keepdims=True), f[0]], axis=1)       # Σ a_k = 0
         b = np.concatenate([-(f[1] * k).sum(axis=1, keepdims=True), f[1]], axis=1)  # Σ k·b_k = 0
-        return cls(float(base_frequency), tuple(float(v) for v in home), a, b)  # type: ignore[arg-type]
+        return cls(float(base_frequency), (float(home[0]), float(home[1]), float(home[2])), a, b)
 
     def sample(self, t: npt.ArrayLike) -> tuple[Array, Array, Array]:
         """(poses, rates, accels), each (len(t), 3), at times t [s]."""
@@ -138,15 +138,15 @@ def optimise_excitation(params: RobotParams, base_regressor: Callable[[Array, Ar
         js = joint_samples(params.geometry, pos, vel, acc)
         if not js.valid.all():
             return math.inf, math.inf
-        speed = np.maximum(np.abs(js.sliders_dot) - vmax, 0.0) / vmax
+        speed = np.maximum(np.abs(js.velocity) - vmax, 0.0) / vmax
         penalty = float((over ** 2).sum() + (speed ** 2).sum())
         if penalty > 0.0 or np.any(reach_codes(params, pos) != 0):
             # Outside the allowed region: only the distance to it counts, so the search
             # walks back in, and no regressor is built at poses the robot must not take.
             return math.inf, max(penalty, 1e-12)
         try:
-            k = base_regressor(np.asarray(js.sliders), np.asarray(js.sliders_dot),
-                               np.asarray(js.sliders_ddot), np.asarray(js.pose6))
+            k = base_regressor(np.asarray(js.sliders), np.asarray(js.velocity),
+                               np.asarray(js.acceleration), np.asarray(js.pose6))
         except KinematicsError:
             return math.inf, math.inf
         return column_scaled_condition(k), 0.0

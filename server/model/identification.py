@@ -214,6 +214,7 @@ def estimate_base_parameters(robot: Robot, base: BaseParameters, k: Array, f: Ar
     true = base.from_standard(standard_parameters(plant or robot.params))
     rms_f = math.sqrt(float(np.mean(f ** 2)))
     share = np.sqrt(np.mean((k * values) ** 2, axis=0)) / rms_f
+    columns = zip(base.names, base.descriptions, true, values, std, share, strict=True)
     rows = tuple(ParameterRow(n, d, float(tv), float(v), float(sg), float(c), i in kept)
-                 for i, (n, d, tv, v, sg, c) in enumerate(zip(base.names, base.descriptions, true, values, std, share)))
+                 for i, (n, d, tv, v, sg, c) in enumerate(columns))
     return rows, est

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 import numpy as np
 import numpy.typing as npt
 
 from server.errors import ConvergenceError, KinematicsError, SingularityError, UnreachableError
-from server.model import _kernels as K
+from server.model import _kernels as kernels
 from server.model.params import Geometry
 
 __all__ = [
@@ -41,7 +41,10 @@ COLD_START_ROD_ANGLE = -2.0 * math.pi / 5.0
 """The paper's cold-start guess for every rod angle [rad] (§2.2)."""
 
 
-def _ro(a: np.ndarray) -> Array:
+_Scalar = TypeVar("_Scalar", bound=np.generic)
+
+
+def _ro(a: npt.NDArray[_Scalar]) -> npt.NDArray[_Scalar]:
     a.setflags(write=False)
     return a
 
@@ -132,8 +135,8 @@ class JointSamples:
     """Joint-space samples of a task-space path (see :func:`joint_samples`)."""
 
     sliders: Array         # (N, 3) s [m]
-    sliders_dot: Array     # (N, 3) ṡ [m/s]
-    sliders_ddot: Array    # (N, 3) s̈ [m/s²]
+    velocity: Array        # (N, 3) slider velocity ṡ [m/s]
+    acceleration: Array    # (N, 3) slider acceleration s̈ [m/s²]
     pose6: Array           # (N, 6) x, y, heave, roll, pitch, yaw [m, rad]
     valid: npt.NDArray[np.bool_]  # (N,) assembled and not singular
 
@@ -147,7 +150,7 @@ class Motion:
         inverse_jacobian: J⁻¹ with ṡ = J⁻¹·(ż, γ̇, β̇).
         dependent_map: D with (ẋ, ẏ, α̇) = D·(ż, γ̇, β̇).
         slider_bias: velocity-product term b with s̈ = J⁻¹·(z̈, γ̈, β̈) + b [m/s²].
-        sliders_dot, sliders_ddot: ṡ [m/s], s̈ [m/s²].
+        velocity, acceleration: slider velocity ṡ [m/s] and acceleration s̈ [m/s²].
         pose_dot, pose_ddot: rates of (x, y, heave, roll, pitch, yaw) [m/s, rad/s, ...].
         omega, omega_dot: platform angular velocity and acceleration, base frame [rad/s, rad/s²].
         rod_rates, rod_accels: q̇, q̈ of the rod angles [rad/s, rad/s²].
@@ -158,8 +161,8 @@ class Motion:
     inverse_jacobian: Array
     dependent_map: Array
     slider_bias: Array
-    sliders_dot: Array
-    sliders_ddot: Array
+    velocity: Array
+    acceleration: Array
     pose_dot: Array
     pose_ddot: Array
     omega: Array
@@ -186,12 +189,12 @@ def inverse_kinematics(geometry: Geometry, heave: float, roll: float, pitch: flo
     if not (math.isfinite(heave) and math.isfinite(roll) and math.isfinite(pitch)):
         raise KinematicsError(f"pose (heave, roll, pitch) must be finite [m, rad], got {[heave, roll, pitch]}")
     pose6, joints, s, q = np.empty(6), np.empty((3, 3)), np.empty(3), np.empty(3)
-    g, h, l = geometry.base_radius, geometry.platform_radius, geometry.rod_length
-    if not K.ik_into(heave, roll, pitch, g, h, l, pose6, joints, s, q):
+    g, h, rod = geometry.base_radius, geometry.platform_radius, geometry.rod_length
+    if not kernels.ik_into(heave, roll, pitch, g, h, rod, pose6, joints, s, q):
         leg = int(np.flatnonzero(np.isnan(s))[0]) + 1
         raise UnreachableError(
             f"pose heave={heave:.6g} m, roll={math.degrees(roll):.4g} deg, pitch={math.degrees(pitch):.4g} deg "
-            f"cannot be assembled: rod {leg} (length {l:g} m) cannot reach its spherical joint",
+            f"cannot be assembled: rod {leg} (length {rod:g} m) cannot reach its spherical joint",
             reason="assembly")
     return IKSolution(_ro(s), float(pose6[0]), float(pose6[1]), float(pose6[5]), _ro(q), _ro(joints), _ro(pose6))
 
@@ -204,8 +207,8 @@ def inverse_kinematics_batch(geometry: Geometry, poses: npt.ArrayLike) -> IKBatc
     n = arr.shape[0]
     pose6, joints, s, q = np.empty((n, 6)), np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((n, 3))
     ok = np.empty(n, dtype=np.bool_)
-    K.ik_batch(arr, geometry.base_radius, geometry.platform_radius, geometry.rod_length,
-               pose6, joints, s, q, ok)
+    kernels.ik_batch(arr, geometry.base_radius, geometry.platform_radius, geometry.rod_length,
+                     pose6, joints, s, q, ok)
     ok &= np.isfinite(arr).all(axis=1)
     return IKBatch(_ro(s), _ro(pose6), _ro(q), _ro(joints), _ro(ok))
 
@@ -221,12 +224,13 @@ def joint_samples(geometry: Geometry, poses: npt.ArrayLike, rates: npt.ArrayLike
     v = np.ascontiguousarray(rates, dtype=np.float64)
     a = np.ascontiguousarray(accels, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or v.shape != p.shape or a.shape != p.shape:
-        raise KinematicsError(f"poses, rates and accels must all have shape (N, 3), got {p.shape}, {v.shape}, {a.shape}")
+        raise KinematicsError(f"poses, rates and accels must all have shape (N, 3), "
+                              f"got {p.shape}, {v.shape}, {a.shape}")
     n = p.shape[0]
     pose6, s, sd, sdd = np.empty((n, 6)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
     ok = np.empty(n, dtype=np.bool_)
-    K.task_to_joint_batch(p, v, a, geometry.base_radius, geometry.platform_radius, geometry.rod_length,
-                          pose6, s, sd, sdd, ok)
+    kernels.task_to_joint_batch(p, v, a, geometry.base_radius, geometry.platform_radius, geometry.rod_length,
+                                pose6, s, sd, sdd, ok)
     return JointSamples(_ro(s), _ro(sd), _ro(sdd), _ro(pose6), _ro(ok))
 
 
@@ -262,8 +266,8 @@ def forward_kinematics(geometry: Geometry, sliders: npt.ArrayLike,
     else:
         q = np.array(guess, dtype=np.float64).reshape(3)
     joints, f = np.empty((3, 3)), np.empty(3)
-    g, h, l = geometry.base_radius, geometry.platform_radius, geometry.rod_length
-    it, res, status = K.fk_newton(s, q, g, h, l, tol, max_iter, joints, f)
+    g, h, rod = geometry.base_radius, geometry.platform_radius, geometry.rod_length
+    it, res, status = kernels.fk_newton(s, q, g, h, rod, tol, max_iter, joints, f)
     if status == 1 or status == 3:
         raise ConvergenceError(
             f"forward kinematics of sliders {s.tolist()} m did not converge: ||f|| = {res:.3g} m "
@@ -274,7 +278,7 @@ def forward_kinematics(geometry: Geometry, sliders: npt.ArrayLike,
             f"forward kinematics of sliders {s.tolist()} m hit a singular configuration "
             f"(Newton Jacobian determinant below 1e-10*l^3) after {it} iterations")
     pose6 = np.empty(6)
-    K.pose_from_joints(joints, pose6)
+    kernels.pose_from_joints(joints, pose6)
     return FKSolution(float(pose6[2]), float(pose6[3]), float(pose6[4]), float(pose6[0]),
                       float(pose6[1]), float(pose6[5]), _ro(q), _ro(joints), _ro(s), int(it), float(res))
 
@@ -295,12 +299,12 @@ def _jacobian_work(geometry: Geometry, pose6: npt.ArrayLike, sliders: npt.ArrayL
     s = np.ascontiguousarray(sliders, dtype=np.float64)
     jinv, dmap, cinv, jdep, cols = (np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)),
                                     np.empty((3, 3)), np.empty((3, 6, 3)))
-    det = K.jacobians(p6, s, geometry.base_radius, geometry.platform_radius, geometry.rod_length,
-                      jinv, dmap, cinv, jdep, cols)
+    det = kernels.jacobians(p6, s, geometry.base_radius, geometry.platform_radius, geometry.rod_length,
+                            jinv, dmap, cinv, jdep, cols)
     if det == 0.0 or not math.isfinite(det):
         raise SingularityError("constraint singularity: the leg-plane constraints do not fix x, y, yaw")
     jac = np.empty((3, 3))
-    if K.inverse3(jinv, jac) == 0.0:
+    if kernels.inverse3(jinv, jac) == 0.0:
         raise SingularityError("actuation singularity: slider rates do not fix heave, roll, pitch rates")
     return _ro(jac), _ro(jinv), _ro(dmap), cinv, jdep, cols, p6, s
 
@@ -309,29 +313,29 @@ def _motion(geometry: Geometry, work, xd_ind: Array, xdd_ind: Array) -> Motion:
     jac, jinv, dmap, cinv, jdep, cols, p6, s = work
     xd, xdd, sd, sdd, sb = np.empty(6), np.empty(6), np.empty(3), np.empty(3), np.empty(3)
     pd, pdd = np.empty((3, 3)), np.empty((3, 3))
-    g, h, l = geometry.base_radius, geometry.platform_radius, geometry.rod_length
-    K.motion(p6, s, xd_ind, xdd_ind, g, h, l, jinv, dmap, cinv, jdep, cols,
-             xd, xdd, sd, sdd, sb, pd, pdd)
+    g, h, rod = geometry.base_radius, geometry.platform_radius, geometry.rod_length
+    kernels.motion(p6, s, xd_ind, xdd_ind, g, h, rod, jinv, dmap, cinv, jdep, cols,
+                   xd, xdd, sd, sdd, sb, pd, pdd)
     roll, pitch, yaw = p6[3], p6[4], p6[5]
-    u = K.rotation(roll, pitch, yaw)[:, 0]
+    u = kernels.rotation(roll, pitch, yaw)[:, 0]
     eb = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
     ez = np.array([0.0, 0.0, 1.0])
     omega = xd[3] * u + xd[4] * eb + xd[5] * ez
     edot = xd[3] * np.cross(xd[4] * eb + xd[5] * ez, u) + xd[4] * xd[5] * np.cross(ez, eb)
     omega_dot = xdd[3] * u + xdd[4] * eb + xdd[5] * ez + edot
     # Rod angle rates: with d' = (sin q·e, −cos q), q̇ = d'·(Ṗ − ṡ z)/l, q̈ = d'·(P̈ − s̈ z)/l.
-    rel = _joints(p6, h) - np.column_stack([g * K.COS, g * K.SIN, s])
-    q = np.arctan2(-rel[:, 2], -(rel[:, 0] * K.COS + rel[:, 1] * K.SIN))
-    dprime = np.column_stack([np.sin(q) * K.COS, np.sin(q) * K.SIN, -np.cos(q)])
-    qd = np.einsum("ij,ij->i", dprime, pd - np.outer(sd, ez)) / l
-    qdd = np.einsum("ij,ij->i", dprime, pdd - np.outer(sdd, ez)) / l
+    rel = _joints(p6, h) - np.column_stack([g * kernels.COS, g * kernels.SIN, s])
+    q = np.arctan2(-rel[:, 2], -(rel[:, 0] * kernels.COS + rel[:, 1] * kernels.SIN))
+    dprime = np.column_stack([np.sin(q) * kernels.COS, np.sin(q) * kernels.SIN, -np.cos(q)])
+    qd = np.einsum("ij,ij->i", dprime, pd - np.outer(sd, ez)) / rod
+    qdd = np.einsum("ij,ij->i", dprime, pdd - np.outer(sdd, ez)) / rod
     return Motion(jac, jinv, dmap, _ro(sb), _ro(sd), _ro(sdd), _ro(xd), _ro(xdd), _ro(omega),
                   _ro(omega_dot), _ro(qd), _ro(qdd), _ro(pd), _ro(pdd))
 
 
 def _joints(p6: Array, h: float) -> Array:
-    r = K.rotation(p6[3], p6[4], p6[5])
-    local = h * np.column_stack([K.COS, K.SIN, np.zeros(3)])
+    r = kernels.rotation(p6[3], p6[4], p6[5])
+    local = h * np.column_stack([kernels.COS, kernels.SIN, np.zeros(3)])
     return p6[:3] + local @ r.T
 
 
@@ -345,7 +349,7 @@ def motion_from_task(geometry: Geometry, pose6: npt.ArrayLike, sliders: npt.Arra
 
 
 def motion_from_sliders(geometry: Geometry, pose6: npt.ArrayLike, sliders: npt.ArrayLike,
-                        sliders_dot: npt.ArrayLike, sliders_ddot: npt.ArrayLike = (0.0, 0.0, 0.0)) -> Motion:
+                        velocity: npt.ArrayLike, acceleration: npt.ArrayLike = (0.0, 0.0, 0.0)) -> Motion:
     """Every rate from ṡ and s̈ at a pose (the FK velocity problem).
 
     (ż, γ̇, β̇) = J·ṡ and (z̈, γ̈, β̈) = J·(s̈ − b), b the velocity-product term, which depends
@@ -353,7 +357,7 @@ def motion_from_sliders(geometry: Geometry, pose6: npt.ArrayLike, sliders: npt.A
     """
     work = _jacobian_work(geometry, pose6, sliders)
     jac = work[0]
-    xd = jac @ np.asarray(sliders_dot, dtype=np.float64)
+    xd = jac @ np.asarray(velocity, dtype=np.float64)
     first = _motion(geometry, work, xd, np.zeros(3))
-    xdd = jac @ (np.asarray(sliders_ddot, dtype=np.float64) - first.slider_bias)
+    xdd = jac @ (np.asarray(acceleration, dtype=np.float64) - first.slider_bias)
     return _motion(geometry, work, np.ascontiguousarray(xd), np.ascontiguousarray(xdd))

@@ -77,10 +77,13 @@ def build_mjcf(params: RobotParams, *, timestep: float = 0.001, solref: tuple[fl
         for i in range(3))
     payload = ""
     if ine.payload_mass > 0.0:
+        payload_inertia = _full(np.array(ine.payload_inertia))
         payload = f"""
       <body name="payload" pos="0 0 0">
-        <inertial pos="{_f(*ine.payload_com)}" mass="{ine.payload_mass:.17g}" fullinertia="{_full(np.array(ine.payload_inertia))}"/>
+        <inertial pos="{_f(*ine.payload_com)}" mass="{ine.payload_mass:.17g}" fullinertia="{payload_inertia}"/>
       </body>"""
+    platform_com, platform_mass = _f(*ine.platform_com), f"{ine.platform_mass:.17g}"
+    platform_inertia = _full(np.array(ine.platform_inertia))
     eq = "".join(f'\n    <connect name="leg{i + 1}" site1="tip{i + 1}" site2="joint{i + 1}" '
                  f'solref="{_f(*solref)}" solimp="{_f(*solimp)}"/>' for i in range(3))
     motors = "".join(f'\n    <motor name="m{i + 1}" joint="s{i + 1}" gear="1" ctrllimited="false"/>'
@@ -94,7 +97,7 @@ def build_mjcf(params: RobotParams, *, timestep: float = 0.001, solref: tuple[fl
   <worldbody>{"".join(legs)}
     <body name="platform" pos="{_f(*home.pose6[:3])}">
       <freejoint name="platform"/>
-      <inertial pos="{_f(*ine.platform_com)}" mass="{ine.platform_mass:.17g}" fullinertia="{_full(np.array(ine.platform_inertia))}"/>{plat_sites}{payload}
+      <inertial pos="{platform_com}" mass="{platform_mass}" fullinertia="{platform_inertia}"/>{plat_sites}{payload}
     </body>
   </worldbody>
   <equality>{eq}
@@ -130,13 +133,13 @@ class MujocoRobot:
     def slider_dofs(self) -> np.ndarray:
         return np.array([self.model.joint(f"s{i + 1}").dofadr[0] for i in range(3)])
 
-    def set_state(self, sliders: npt.ArrayLike, sliders_dot: npt.ArrayLike = (0.0, 0.0, 0.0)) -> kin.Motion:
+    def set_state(self, sliders: npt.ArrayLike, velocity: npt.ArrayLike = (0.0, 0.0, 0.0)) -> kin.Motion:
         """qpos/qvel consistent with the loop closure: our FK and exact velocities (kinematics)."""
         import mujoco
 
         geometry = self.params.geometry
         fk = kin.forward_kinematics(geometry, sliders)
-        motion = kin.motion_from_sliders(geometry, fk.pose6, fk.sliders, sliders_dot)
+        motion = kin.motion_from_sliders(geometry, fk.pose6, fk.sliders, velocity)
         m, d = self.model, self.data
         r = _rotation(fk)
         quat = np.empty(4)
@@ -144,7 +147,7 @@ class MujocoRobot:
         for i in range(3):
             d.qpos[m.joint(f"s{i + 1}").qposadr[0]] = fk.sliders[i]
             d.qpos[m.joint(f"q{i + 1}").qposadr[0]] = fk.rod_angles[i]
-            d.qvel[m.joint(f"s{i + 1}").dofadr[0]] = motion.sliders_dot[i]
+            d.qvel[m.joint(f"s{i + 1}").dofadr[0]] = motion.velocity[i]
             d.qvel[m.joint(f"q{i + 1}").dofadr[0]] = motion.rod_rates[i]
         adr, dof = m.joint("platform").qposadr[0], m.joint("platform").dofadr[0]
         d.qpos[adr:adr + 3] = fk.pose6[:3]
@@ -171,7 +174,7 @@ class MujocoRobot:
         """
         a0 = self.slider_accelerations(np.zeros(3))
         cols = [self.slider_accelerations(e) - a0 for e in np.eye(3)]
-        return np.linalg.solve(np.column_stack(cols), -a0)
+        return np.asarray(np.linalg.solve(np.column_stack(cols), -a0), dtype=np.float64)
 
     def closure_error(self) -> float:
         """Largest distance between a rod tip and its platform joint [m]."""

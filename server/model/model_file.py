@@ -73,7 +73,7 @@ def save_model(path: str | Path, params: RobotParams, base: BaseParameters, valu
                   **{k: v for k, v in info.items() if v is not None}},
         "parameter": [{"name": n, "combination": d, "value": float(v), "std": float(s),
                        "identified": bool(True if identified is None else identified[i])}
-                      for i, (n, d, v, s) in enumerate(zip(base.names, base.descriptions, values, std))],
+                      for i, (n, d, v, s) in enumerate(zip(base.names, base.descriptions, values, std, strict=True))],
     }
     out = Path(path)
     out.write_text(tomli_w.dumps(doc))
@@ -127,7 +127,7 @@ def load_model(path: str | Path, params: RobotParams, *, base: BaseParameters | 
     if unknown:
         raise ConfigError(f"{file}: unknown base parameter(s) {', '.join(unknown)} for this robot")
     values, std = np.empty(base.count), np.empty(base.count)
-    for i, (name, desc) in enumerate(zip(base.names, base.descriptions)):
+    for i, (name, desc) in enumerate(zip(base.names, base.descriptions, strict=True)):
         row = by_name[name]
         if row.get("combination", desc) != desc:
             raise ConfigError(f"{file}: parameter {name} is '{row.get('combination')}' in the model but "

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -287,8 +288,8 @@ def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
         for suffix, _ in _ALT_UNITS.values():
             if key.endswith(suffix):  # an update in degrees/rpm replaces the SI value
                 out.pop(key[: -len(suffix)], None)
-        if dataclasses.is_dataclass(value):
-            value = _plain(dataclasses.asdict(value))  # type: ignore[arg-type]
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            value = _plain(dataclasses.asdict(value))
         if isinstance(value, dict) and isinstance(out.get(key), dict):
             out[key] = _merge(out[key], value)
         else:
@@ -395,15 +396,21 @@ def _lookup(table: dict[str, Any], name: str, unit: str, key: str, source: str,
             consumed: set[str]) -> tuple[Any, float]:
     alt = _ALT_UNITS.get(unit)
     has_si = name in table
-    has_alt = alt is not None and name + alt[0] in table
+    if alt is None:
+        if has_si:
+            consumed.add(name)
+            return table[name], 1.0
+        return None, 1.0
+    suffix, alt_scale = alt
+    has_alt = name + suffix in table
     if has_si and has_alt:
-        raise ConfigError(f"{source}: give '{key}' or '{key}{alt[0]}', not both")  # type: ignore[index]
+        raise ConfigError(f"{source}: give '{key}' or '{key}{suffix}', not both")
     if has_si:
         consumed.add(name)
         return table[name], 1.0
     if has_alt:
-        consumed.add(name + alt[0])  # type: ignore[index]
-        return table[name + alt[0]], alt[1]  # type: ignore[index]
+        consumed.add(name + suffix)
+        return table[name + suffix], alt_scale
     return None, 1.0
 
 
@@ -459,7 +466,7 @@ def _convert(raw: Any, hint: Any, key: str, unit: str, scale: float, source: str
     raise ConfigError(f"{source}: '{key}' has an unsupported type")  # pragma: no cover
 
 
-def _bounds(value: Any, key: str, meta: dict[str, Any], source: str) -> None:
+def _bounds(value: Any, key: str, meta: Mapping[str, Any], source: str) -> None:
     unit = meta.get("unit", "")
     vals = value if isinstance(value, tuple) else (value,)
     if vals and isinstance(vals[0], (tuple, str)):
@@ -497,16 +504,21 @@ def _check_physics(p: RobotParams, source: str) -> None:
     offset = abs(g.base_radius - g.platform_radius)
     if g.rod_length <= offset:
         raise ConfigError(f"{source}: 'geometry.rod_length' = {g.rod_length:g} [m] must be > the "
-                          f"rail-to-joint offset |base_radius - platform_radius| = {offset:g} [m]: the robot cannot be assembled")
+                          f"rail-to-joint offset |base_radius - platform_radius| = {offset:g} [m]: "
+                          "the robot cannot be assembled")
     if g.home_heave <= g.stroke[0]:
-        raise ConfigError(f"{source}: 'geometry.home_heave' = {g.home_heave:g} [m] must be > stroke low {g.stroke[0]:g} [m]")
+        raise ConfigError(f"{source}: 'geometry.home_heave' = {g.home_heave:g} [m] must be > stroke low "
+                          f"{g.stroke[0]:g} [m]")
     if p.inertia.rod_com > g.rod_length:
-        raise ConfigError(f"{source}: 'inertia.rod_com' = {p.inertia.rod_com:g} [m] must be <= rod_length {g.rod_length:g} [m]")
-    _check_inertia(p.inertia.platform_inertia, p.inertia.platform_mass, "inertia.platform_inertia", source, allow_zero=False)
-    _check_inertia(p.inertia.payload_inertia, p.inertia.payload_mass, "inertia.payload_inertia", source, allow_zero=True)
+        raise ConfigError(f"{source}: 'inertia.rod_com' = {p.inertia.rod_com:g} [m] must be <= rod_length "
+                          f"{g.rod_length:g} [m]")
+    ine = p.inertia
+    _check_inertia(ine.platform_inertia, ine.platform_mass, "inertia.platform_inertia", source, allow_zero=False)
+    _check_inertia(ine.payload_inertia, ine.payload_mass, "inertia.payload_inertia", source, allow_zero=True)
     d = p.drive
     if not d.dac_range[0] < 0.0 < d.dac_range[1]:
-        raise ConfigError(f"{source}: 'drive.dac_range' = {list(d.dac_range)} [V] must be bipolar (low < 0 < high) for torque mode")
+        raise ConfigError(f"{source}: 'drive.dac_range' = {list(d.dac_range)} [V] must be bipolar "
+                          "(low < 0 < high) for torque mode")
     if d.amplifier_continuous_current > d.amplifier_peak_current:
         raise ConfigError(f"{source}: 'drive.amplifier_continuous_current' [A] must be <= amplifier_peak_current")
     w = p.workspace

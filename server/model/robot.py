@@ -60,10 +60,10 @@ class Robot:
         ik = kin.inverse_kinematics(self.geometry, heave, roll, pitch)
         return kin.motion_from_task(self.geometry, ik.pose6, ik.sliders, rates, accels)
 
-    def motion_from_sliders(self, fk: kin.FKSolution, sliders_dot: npt.ArrayLike,
-                            sliders_ddot: npt.ArrayLike = (0.0, 0.0, 0.0)) -> kin.Motion:
-        """All rates at an FK solution from ṡ [m/s] and s̈ [m/s²]."""
-        return kin.motion_from_sliders(self.geometry, fk.pose6, fk.sliders, sliders_dot, sliders_ddot)
+    def motion_from_sliders(self, fk: kin.FKSolution, velocity: npt.ArrayLike,
+                            acceleration: npt.ArrayLike = (0.0, 0.0, 0.0)) -> kin.Motion:
+        """All rates at an FK solution from the slider velocity ṡ [m/s] and acceleration s̈ [m/s²]."""
+        return kin.motion_from_sliders(self.geometry, fk.pose6, fk.sliders, velocity, acceleration)
 
     def jacobian(self, heave: float, roll: float, pitch: float) -> np.ndarray:
         """J with (ż, γ̇, β̇) = J·ṡ at a pose."""
@@ -71,15 +71,15 @@ class Robot:
         return kin.velocity_jacobians(self.geometry, ik.pose6, ik.sliders)[0]
 
     # -- dynamics ----------------------------------------------------------------------------
-    def inverse_dynamics(self, s: npt.ArrayLike, sd: npt.ArrayLike, sdd: npt.ArrayLike, *,
-                         pose: kin.FKSolution | None = None, friction: bool = True) -> np.ndarray:
-        """Slider forces F [N] for s [m], ṡ [m/s], s̈ [m/s²] (eq. 11, nominal model)."""
-        return self.dynamics.inverse_dynamics(s, sd, sdd, pose=pose, friction=friction)
+    def inverse_dynamics(self, sliders: npt.ArrayLike, velocity: npt.ArrayLike, acceleration: npt.ArrayLike,
+                         *, pose: kin.FKSolution | None = None, friction: bool = True) -> np.ndarray:
+        """Slider forces F [N] for heights s [m], velocity ṡ [m/s], acceleration s̈ [m/s²] (eq. 11, nominal model)."""
+        return self.dynamics.inverse_dynamics(sliders, velocity, acceleration, pose=pose, friction=friction)
 
-    def forward_dynamics(self, s: npt.ArrayLike, sd: npt.ArrayLike, F: npt.ArrayLike, *,
+    def forward_dynamics(self, sliders: npt.ArrayLike, velocity: npt.ArrayLike, forces: npt.ArrayLike, *,
                          pose: kin.FKSolution | None = None, friction: bool = True) -> np.ndarray:
-        """Slider accelerations s̈ [m/s²] under forces F [N] (eq. 11, nominal model)."""
-        return self.dynamics.forward_dynamics(s, sd, F, pose=pose, friction=friction)
+        """Slider acceleration s̈ [m/s²] under forces F [N] (eq. 11, nominal model)."""
+        return self.dynamics.forward_dynamics(sliders, velocity, forces, pose=pose, friction=friction)
 
     # -- workspace -------------------------------------------------------------------------
     def reachable(self, heave: float, roll: float, pitch: float) -> Reachability:
@@ -101,9 +101,12 @@ class Robot:
                                     f"geometry.stroke [{lo:g}, {hi:g}] m", math.nan)
         return self.reachable(fk.heave, fk.roll, fk.pitch)
 
-    def workspace_map(self, heave: float, **kwargs: object) -> WorkspaceMap:
+    def workspace_map(self, heave: float, *, roll_range: tuple[float, float] | None = None,
+                      pitch_range: tuple[float, float] | None = None, steps: int = 81,
+                      task_ranges: bool = True) -> WorkspaceMap:
         """Reachable roll–pitch grid at one heave [m]; see :func:`workspace_map`."""
-        return workspace_map(self.params, heave, **kwargs)  # type: ignore[arg-type]
+        return workspace_map(self.params, heave, roll_range=roll_range, pitch_range=pitch_range, steps=steps,
+                             task_ranges=task_ranges)
 
 
 def load_robot(path: str | Path | None = None) -> Robot:

@@ -26,9 +26,9 @@ import numpy as np
 import numpy.typing as npt
 
 from server.errors import DynamicsError
-from server.model import _dynamics_kernels as D
-from server.model import _dynamics_terms as T
-from server.model import _sim_kernels as SK
+from server.model import _dynamics_kernels as dynamics_kernels
+from server.model import _dynamics_terms as terms
+from server.model import _sim_kernels as kernels
 from server.model import kinematics as kin
 from server.model.dynamics import Energy, platform_parameters, standard_parameters
 from server.model.params import RobotParams
@@ -52,7 +52,7 @@ def _compiled(kernel: Any, *args: Any) -> Callable[..., Any]:
     """
     sig = tuple(numba.typeof(a) for a in args)
     kernel.compile(sig)
-    return kernel.get_overload(sig)  # type: ignore[no-any-return]
+    return kernel.get_overload(sig)
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,7 +61,7 @@ class SimState:
 
     Attributes:
         time: simulated time since reset [s].
-        sliders, sliders_dot: s [m], ṡ [m/s].
+        sliders, velocity: slider heights s [m] and velocity ṡ [m/s].
         pose: exact FK solution at s (pose, parasitic motions, rod angles, joints).
         forces: slider forces of the drives over the last period, noise and disturbance
             included [N].
@@ -71,7 +71,7 @@ class SimState:
 
     time: float
     sliders: Array
-    sliders_dot: Array
+    velocity: Array
     pose: kin.FKSolution
     forces: Array
     dac_volts: Array
@@ -133,29 +133,29 @@ class VirtualRobot:
         ine = params.inertia
         if ine.payload_mass > 0.0:
             self._phi_bare[:10] -= platform_parameters(ine.payload_mass, ine.payload_com, ine.payload_inertia)
-        sp = np.zeros(SK.NSP)
+        sp = np.zeros(kernels.NSP)
         sp[:6] = [geo.base_radius, geo.platform_radius, geo.rod_length, params.gravity, 1e-12, 50]
         peak = min(drv.amplifier_peak_current, drv.motor_peak_torque / drv.torque_constant)
-        sp[SK.SP_DAC_LO], sp[SK.SP_DAC_HI] = drv.dac_range
-        sp[SK.SP_DAC_CODES] = float(1 << drv.dac_bits)
-        sp[SK.SP_AMP_GAIN], sp[SK.SP_I_PEAK] = drv.amplifier_gain, peak
-        sp[SK.SP_F_PER_A] = 2.0 * math.pi / drv.screw_lead * drv.torque_constant
-        sp[SK.SP_FS], sp[SK.SP_FRICTION] = fs, float(bool(friction))
-        sp[SK.SP_STROKE_LO], sp[SK.SP_STROKE_HI] = geo.stroke
-        sp[SK.SP_K_STOP] = _nonneg(stop_stiffness, "stop_stiffness", "N/m")
-        sp[SK.SP_C_STOP] = _nonneg(stop_damping, "stop_damping", "N*s/m")
-        sp[SK.SP_STOPS] = float(bool(end_stops))
-        sp[SK.SP_NSUB] = substeps
-        sp[SK.SP_NOISE_REL] = _nonneg(force_noise_relative, "force_noise_relative", "1")
-        sp[SK.SP_NOISE_ABS] = _nonneg(force_noise, "force_noise", "N")
-        sp[SK.SP_QUANTIZE] = float(bool(quantize_dac))
-        sp[SK.SP_CPM] = drv.counts_per_metre
-        sp[SK.SP_ENC_NOISE] = _nonneg(encoder_noise, "encoder_noise", "counts")
+        sp[kernels.SP_DAC_LO], sp[kernels.SP_DAC_HI] = drv.dac_range
+        sp[kernels.SP_DAC_CODES] = float(1 << drv.dac_bits)
+        sp[kernels.SP_AMP_GAIN], sp[kernels.SP_I_PEAK] = drv.amplifier_gain, peak
+        sp[kernels.SP_F_PER_A] = 2.0 * math.pi / drv.screw_lead * drv.torque_constant
+        sp[kernels.SP_FS], sp[kernels.SP_FRICTION] = fs, float(bool(friction))
+        sp[kernels.SP_STROKE_LO], sp[kernels.SP_STROKE_HI] = geo.stroke
+        sp[kernels.SP_K_STOP] = _nonneg(stop_stiffness, "stop_stiffness", "N/m")
+        sp[kernels.SP_C_STOP] = _nonneg(stop_damping, "stop_damping", "N*s/m")
+        sp[kernels.SP_STOPS] = float(bool(end_stops))
+        sp[kernels.SP_NSUB] = substeps
+        sp[kernels.SP_NOISE_REL] = _nonneg(force_noise_relative, "force_noise_relative", "1")
+        sp[kernels.SP_NOISE_ABS] = _nonneg(force_noise, "force_noise", "N")
+        sp[kernels.SP_QUANTIZE] = float(bool(quantize_dac))
+        sp[kernels.SP_CPM] = drv.counts_per_metre
+        sp[kernels.SP_ENC_NOISE] = _nonneg(encoder_noise, "encoder_noise", "counts")
         self._sp = sp
         self._friction = bool(friction)
         self._fs = fs
         self._brake_force = 0.0
-        self._noisy = bool(sp[SK.SP_NOISE_REL] or sp[SK.SP_NOISE_ABS] or sp[SK.SP_ENC_NOISE])
+        self._noisy = bool(sp[kernels.SP_NOISE_REL] or sp[kernels.SP_NOISE_ABS] or sp[kernels.SP_ENC_NOISE])
         self._noise = np.zeros((_NOISE_BLOCK, 9))
         self._noise_row = _NOISE_BLOCK
         bits = drv.encoder_counter_bits
@@ -164,22 +164,22 @@ class VirtualRobot:
         self._fixed_offsets = None if encoder_offsets is None else np.asarray(encoder_offsets, dtype=np.int64)
         if self._fixed_offsets is not None and self._fixed_offsets.shape != (3,):
             raise DynamicsError(f"encoder_offsets must be 3 counter values, got shape {self._fixed_offsets.shape}")
-        self._x = np.zeros(SK.NX)
-        self._scratch = np.zeros((3, SK.NX))  # rows 0-1 substep saves, 2 the period start
-        self._kin = np.zeros((D.NK, 6))
-        D.init_kin(self._kin)
-        self._vel = np.zeros((D.NV, 3))
+        self._x = np.zeros(kernels.NX)
+        self._scratch = np.zeros((3, kernels.NX))  # rows 0-1 substep saves, 2 the period start
+        self._kin = np.zeros((dynamics_kernels.NK, 6))
+        dynamics_kernels.init_kin(self._kin)
+        self._vel = np.zeros((dynamics_kernels.NV, 3))
         self._acc = np.zeros((4, 3))
         self._mm = np.zeros((3, 4))
         self._rk = np.zeros((10, 3))
-        self._iw = np.zeros(SK.NI, dtype=np.int64)
-        self._iw[SK.I_MASK] = self._mask
-        self._counts = self._iw[SK.I_COUNTS:SK.I_COUNTS + 3]
-        self._offsets = self._iw[SK.I_OFFSETS:SK.I_OFFSETS + 3]
+        self._iw = np.zeros(kernels.NI, dtype=np.int64)
+        self._iw[kernels.I_MASK] = self._mask
+        self._counts = self._iw[kernels.I_COUNTS:kernels.I_COUNTS + 3]
+        self._offsets = self._iw[kernels.I_OFFSETS:kernels.I_OFFSETS + 3]
         self._wide = bits == 64
         self._quiet = np.zeros(9)  # the noise row of a noiseless period
         # The per-period kernel with the work blocks bound (they are only changed in place).
-        self._kernel = functools.partial(_compiled(SK.step, self._x, self._sp, self._phi, self._kin,
+        self._kernel = functools.partial(_compiled(kernels.step, self._x, self._sp, self._phi, self._kin,
                                                    self._vel, self._acc, self._mm, self._rk,
                                                    self._scratch, self._iw, self._quiet, self._quiet, 0.0),
                                          self._x, self._sp, self._phi, self._kin, self._vel,
@@ -191,7 +191,7 @@ class VirtualRobot:
 
     # -- state ----------------------------------------------------------------------------
     def reset(self, sliders: npt.ArrayLike | None = None, *, pose: tuple[float, float, float] | None = None,
-              sliders_dot: npt.ArrayLike = (0.0, 0.0, 0.0)) -> None:
+              velocity: npt.ArrayLike = (0.0, 0.0, 0.0)) -> None:
         """Power up at a state: slider heights [m] or a pose (heave [m], roll, pitch [rad]).
 
         Default: the home pose at rest. Encoder counters restart from new power-up offsets;
@@ -209,40 +209,41 @@ class VirtualRobot:
             s = np.array(sliders, dtype=np.float64).reshape(-1)
         else:
             s = np.array(kin.inverse_kinematics(geo, geo.home_heave, 0.0, 0.0).sliders)
-        sd = np.array(sliders_dot, dtype=np.float64).reshape(-1)
+        sd = np.array(velocity, dtype=np.float64).reshape(-1)
         if s.shape != (3,) or sd.shape != (3,) or not (np.all(np.isfinite(s)) and np.all(np.isfinite(sd))):
-            raise DynamicsError(f"sliders [m] and sliders_dot [m/s] must be 3 finite values, got {s}, {sd}")
+            raise DynamicsError(f"sliders [m] and velocity [m/s] must be 3 finite values, got {s}, {sd}")
         fk = kin.forward_kinematics(geo, s)
         x = self._x
         x[:] = 0.0
-        x[SK.X_S:SK.X_S + 3] = s
-        x[SK.X_SD:SK.X_SD + 3] = sd
-        x[SK.X_Q:SK.X_Q + 3] = fk.rod_angles
-        if self._sp[SK.SP_FRICTION]:
-            x[SK.X_STUCK:SK.X_STUCK + 3] = (sd == 0.0)
-            x[SK.X_DIR:SK.X_DIR + 3] = np.sign(sd)
+        x[kernels.X_S:kernels.X_S + 3] = s
+        x[kernels.X_SD:kernels.X_SD + 3] = sd
+        x[kernels.X_Q:kernels.X_Q + 3] = fk.rod_angles
+        if self._sp[kernels.SP_FRICTION]:
+            x[kernels.X_STUCK:kernels.X_STUCK + 3] = (sd == 0.0)
+            x[kernels.X_DIR:kernels.X_DIR + 3] = np.sign(sd)
         if self._fixed_offsets is not None:
             self._offsets[:] = self._fixed_offsets
         else:
             top = 1 << min(self._bits, 62)
             self._offsets[:] = self._rng.integers(0, top, size=3, dtype=np.int64)
-        SK.encoders(x, self._sp, np.zeros(9), self._counts, self._offsets, self._mask)
+        kernels.encoders(x, self._sp, np.zeros(9), self._counts, self._offsets, self._mask)
 
     @property
     def time(self) -> float:
         """Simulated time since reset [s]."""
-        return float(self._x[SK.X_T])
+        return float(self._x[kernels.X_T])
 
     @property
     def true_state(self) -> SimState:
         """Sliders, velocities, exact pose, forces, DAC output and stick state."""
         x = self._x
-        s = x[SK.X_S:SK.X_S + 3].copy()
-        fk = kin.forward_kinematics(self.params.geometry, s, x[SK.X_Q:SK.X_Q + 3].copy())
-        stuck = tuple(bool(v) for v in x[SK.X_STUCK:SK.X_STUCK + 3])
-        return SimState(float(x[SK.X_T]), _ro(s), _ro(x[SK.X_SD:SK.X_SD + 3].copy()), fk,
-                        _ro(x[SK.X_F:SK.X_F + 3].copy()), _ro(x[SK.X_VOUT:SK.X_VOUT + 3].copy()),
-                        stuck)  # type: ignore[arg-type]
+        s = x[kernels.X_S:kernels.X_S + 3].copy()
+        fk = kin.forward_kinematics(self.params.geometry, s, x[kernels.X_Q:kernels.X_Q + 3].copy())
+        k = kernels.X_STUCK
+        stuck = (bool(x[k]), bool(x[k + 1]), bool(x[k + 2]))
+        return SimState(float(x[kernels.X_T]), _ro(s), _ro(x[kernels.X_SD:kernels.X_SD + 3].copy()), fk,
+                        _ro(x[kernels.X_F:kernels.X_F + 3].copy()), _ro(x[kernels.X_VOUT:kernels.X_VOUT + 3].copy()),
+                        stuck)
 
     @property
     def parameters(self) -> Array:
@@ -252,12 +253,13 @@ class VirtualRobot:
     def energy(self) -> Energy:
         """Kinetic and potential energy [J]; the potential includes the end stops' springs."""
         out = np.empty(2)
-        q = self._x[SK.X_Q:SK.X_Q + 3].copy()
-        st = T.energy(self._x[SK.X_S:SK.X_S + 3], q, self._x[SK.X_SD:SK.X_SD + 3], self._sp[:6],
-                      self._phi, self._kin, self._vel, self._acc, self._mm, out)
+        q = self._x[kernels.X_Q:kernels.X_Q + 3].copy()
+        st = terms.energy(self._x[kernels.X_S:kernels.X_S + 3], q, self._x[kernels.X_SD:kernels.X_SD + 3], self._sp[:6],
+                          self._phi, self._kin, self._vel, self._acc, self._mm, out)
         if st:
             raise DynamicsError(f"energy: the state cannot be evaluated (status {st})")
-        return Energy(float(out[0]), float(out[1]) + SK.stop_energy(self._x[SK.X_S:SK.X_S + 3], self._sp))
+        stops = kernels.stop_energy(self._x[kernels.X_S:kernels.X_S + 3], self._sp)
+        return Energy(float(out[0]), float(out[1]) + stops)
 
     # -- the control period ---------------------------------------------------------------
     def step(self, volts: npt.ArrayLike, dt_control: float) -> None:
@@ -290,8 +292,8 @@ class VirtualRobot:
             noise = self._quiet
         if self._kernel(v, noise, float(dt_control)):
             x = self._x  # the kernel restored the state of the period start
-            s = x[SK.X_S:SK.X_S + 3]
-            raise DynamicsError(f"simulation left the assembly region at t = {x[SK.X_T]:.6g} s "
+            s = x[kernels.X_S:kernels.X_S + 3]
+            raise DynamicsError(f"simulation left the assembly region at t = {x[kernels.X_T]:.6g} s "
                                 f"(sliders {s.tolist()} m): the rods cannot reach the platform")
 
     def read_encoders(self) -> npt.NDArray[np.int64]:
@@ -342,20 +344,20 @@ class VirtualRobot:
         """Friction entries of sp and Φ for the brake state (the kernel reads them each period)."""
         sp, phi, bare, fb, x = self._sp, self._phi, self._phi_bare, self._brake_force, self._x
         on, friction = fb > 0.0, self._friction
-        sp[SK.SP_FRICTION] = float(friction or on)
-        sp[SK.SP_FS] = (self._fs if friction or not on else 0.0) + fb
+        sp[kernels.SP_FRICTION] = float(friction or on)
+        sp[kernels.SP_FS] = (self._fs if friction or not on else 0.0) + fb
         for i in range(3):
-            fv, fc = D.DRV0 + 3 * i + 1, D.DRV0 + 3 * i + 2
+            fv, fc = dynamics_kernels.DRV0 + 3 * i + 1, dynamics_kernels.DRV0 + 3 * i + 2
             phi[fv] = 0.0 if on and not friction else bare[fv]
             phi[fc] = (0.0 if on and not friction else bare[fc]) + fb
             if not friction:  # frictionless between brakings: every slider slips
-                x[SK.X_STUCK + i] = 0.0
-                v = x[SK.X_SD + i]
-                x[SK.X_DIR + i] = 1.0 if v > 0.0 else -1.0 if v < 0.0 else 0.0
+                x[kernels.X_STUCK + i] = 0.0
+                v = x[kernels.X_SD + i]
+                x[kernels.X_DIR + i] = 1.0 if v > 0.0 else -1.0 if v < 0.0 else 0.0
 
     def set_disturbance(self, forces: npt.ArrayLike) -> None:
         """Constant external force on each slider [N] (added to the drives) until changed."""
         f = np.asarray(forces, dtype=np.float64)
         if f.shape != (3,) or not np.all(np.isfinite(f)):
             raise DynamicsError(f"disturbance must be 3 finite forces [N], got {forces!r}")
-        self._sp[SK.SP_DIST:SK.SP_DIST + 3] = f
+        self._sp[kernels.SP_DIST:kernels.SP_DIST + 3] = f

@@ -16,15 +16,15 @@ import numpy.typing as npt
 from numba import njit
 
 from server.errors import ConfigError
-from server.model import _kernels as K
+from server.model import _kernels as kernels
 from server.model.params import RobotParams
 
 __all__ = ["REASONS", "Reachability", "WorkspaceMap", "check_pose", "reach_codes", "workspace_map"]
 
 REASONS: dict[int, str] = {
-    K.OK: "ok", K.HEAVE: "heave_range", K.ROLL: "roll_range", K.PITCH: "pitch_range",
-    K.ASSEMBLY: "assembly", K.STROKE: "stroke", K.ROD_ANGLE: "rod_angle",
-    K.JOINT_CONE: "joint_cone", K.SINGULAR: "singularity", K.NONFINITE: "non_finite",
+    kernels.OK: "ok", kernels.HEAVE: "heave_range", kernels.ROLL: "roll_range", kernels.PITCH: "pitch_range",
+    kernels.ASSEMBLY: "assembly", kernels.STROKE: "stroke", kernels.ROD_ANGLE: "rod_angle",
+    kernels.JOINT_CONE: "joint_cone", kernels.SINGULAR: "singularity", kernels.NONFINITE: "non_finite",
 }
 """Reason code -> short name of the limit that stops a pose."""
 
@@ -53,7 +53,7 @@ class WorkspaceMap:
 
     @property
     def reachable(self) -> npt.NDArray[np.bool_]:
-        return self.codes == K.OK
+        return self.codes == kernels.OK
 
     def fraction(self) -> float:
         """Share of the grid that is reachable."""
@@ -79,53 +79,53 @@ def _inverse_condition(m: np.ndarray) -> float:
 @njit(cache=True, nogil=True)
 def _reach(z: float, roll: float, pitch: float, lim: np.ndarray, detail: np.ndarray) -> int:
     """Reason code of one pose; detail = (value, leg, 1/cond) of the first broken limit."""
-    g, h, l = lim[0], lim[1], lim[2]
+    g, h, rod = lim[0], lim[1], lim[2]
     detail[0], detail[1], detail[2] = math.nan, -1.0, math.nan
     if not (math.isfinite(z) and math.isfinite(roll) and math.isfinite(pitch)):
-        return K.NONFINITE
+        return kernels.NONFINITE
     if not lim[3] <= z <= lim[4]:
         detail[0] = z
-        return K.HEAVE
+        return kernels.HEAVE
     if not lim[5] <= roll <= lim[6]:
         detail[0] = roll
-        return K.ROLL
+        return kernels.ROLL
     if not lim[7] <= pitch <= lim[8]:
         detail[0] = pitch
-        return K.PITCH
+        return kernels.PITCH
     pose6, joints, s, q = np.empty(6), np.empty((3, 3)), np.empty(3), np.empty(3)
-    if not K.ik_into(z, roll, pitch, g, h, l, pose6, joints, s, q):
+    if not kernels.ik_into(z, roll, pitch, g, h, rod, pose6, joints, s, q):
         for i in range(3):
             if math.isnan(s[i]):
                 detail[1] = i
                 break
-        return K.ASSEMBLY
+        return kernels.ASSEMBLY
     for i in range(3):
         if not lim[9] <= s[i] <= lim[10]:
             detail[0], detail[1] = s[i], i
-            return K.STROKE
+            return kernels.STROKE
     for i in range(3):
         if not lim[11] <= q[i] <= lim[12]:
             detail[0], detail[1] = q[i], i
-            return K.ROD_ANGLE
-    r = K.rotation(roll, pitch, pose6[5])
+            return kernels.ROD_ANGLE
+    r = kernels.rotation(roll, pitch, pose6[5])
     for i in range(3):
-        # Rod direction in platform axes against the home direction ((h−g)/l·e_i, rise/l).
-        dx = (joints[i, 0] - g * K.COS[i]) / l
-        dy = (joints[i, 1] - g * K.SIN[i]) / l
-        dz = (joints[i, 2] - s[i]) / l
+        # Rod direction in platform axes against the home direction ((h−g)/rod·e_i, rise/rod).
+        dx = (joints[i, 0] - g * kernels.COS[i]) / rod
+        dy = (joints[i, 1] - g * kernels.SIN[i]) / rod
+        dz = (joints[i, 2] - s[i]) / rod
         px = r[0, 0] * dx + r[1, 0] * dy + r[2, 0] * dz
         py = r[0, 1] * dx + r[1, 1] * dy + r[2, 1] * dz
         pz = r[0, 2] * dx + r[1, 2] * dy + r[2, 2] * dz
-        c = lim[15] * (K.COS[i] * px + K.SIN[i] * py) + lim[16] * pz
+        c = lim[15] * (kernels.COS[i] * px + kernels.SIN[i] * py) + lim[16] * pz
         if c < lim[13]:
             detail[0], detail[1] = math.acos(min(1.0, max(-1.0, c))), i
-            return K.JOINT_CONE
+            return kernels.JOINT_CONE
     jinv, dmap, cinv, jdep, cols = (np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)),
                                     np.empty((3, 3)), np.empty((3, 6, 3)))
-    det = K.jacobians(pose6, s, g, h, l, jinv, dmap, cinv, jdep, cols)
+    det = kernels.jacobians(pose6, s, g, h, rod, jinv, dmap, cinv, jdep, cols)
     if det == 0.0:
         detail[2] = 0.0
-        return K.SINGULAR
+        return kernels.SINGULAR
     cdep = np.linalg.inv(cinv)
     for i in range(3):
         jinv[i, 1] /= h
@@ -134,8 +134,8 @@ def _reach(z: float, roll: float, pitch: float, lim: np.ndarray, detail: np.ndar
     ic = min(_inverse_condition(jinv), _inverse_condition(cdep))
     detail[2] = ic
     if ic < lim[14]:
-        return K.SINGULAR
-    return K.OK
+        return kernels.SINGULAR
+    return kernels.OK
 
 
 @njit(cache=True, nogil=True)
@@ -161,7 +161,7 @@ def check_pose(params: RobotParams, heave: float, roll: float, pitch: float) -> 
     """Whether (heave [m], roll [rad], pitch [rad]) is reachable, and which limit if not."""
     detail = np.empty(3)
     code = _reach(float(heave), float(roll), float(pitch), _limits(params), detail)
-    return Reachability(code == K.OK, REASONS[code], _message(params, code, detail,
+    return Reachability(code == kernels.OK, REASONS[code], _message(params, code, detail,
                         (heave, roll, pitch)), float(detail[2]))
 
 
@@ -170,27 +170,28 @@ def _message(p: RobotParams, code: int, detail: np.ndarray, pose: tuple[float, f
     leg = int(detail[1]) + 1
     deg = math.degrees
     where = f"pose heave={pose[0]:.6g} m, roll={deg(pose[1]):.4g} deg, pitch={deg(pose[2]):.4g} deg"
-    if code == K.OK:
+    if code == kernels.OK:
         return f"{where} is reachable (1/cond {detail[2]:.3g})"
-    if code == K.NONFINITE:
+    if code == kernels.NONFINITE:
         return f"{where}: heave [m], roll and pitch [deg] must be finite"
-    if code == K.HEAVE:
-        return f"{where}: heave {pose[0]:.6g} m outside workspace.heave_range [{w.heave_range[0]:g}, {w.heave_range[1]:g}] m"
-    if code == K.ROLL:
+    if code == kernels.HEAVE:
+        return (f"{where}: heave {pose[0]:.6g} m outside workspace.heave_range "
+                f"[{w.heave_range[0]:g}, {w.heave_range[1]:g}] m")
+    if code == kernels.ROLL:
         return (f"{where}: roll {deg(pose[1]):.4g} deg outside workspace.roll_range "
                 f"[{deg(w.roll_range[0]):.4g}, {deg(w.roll_range[1]):.4g}] deg")
-    if code == K.PITCH:
+    if code == kernels.PITCH:
         return (f"{where}: pitch {deg(pose[2]):.4g} deg outside workspace.pitch_range "
                 f"[{deg(w.pitch_range[0]):.4g}, {deg(w.pitch_range[1]):.4g}] deg")
-    if code == K.ASSEMBLY:
+    if code == kernels.ASSEMBLY:
         return f"{where}: rod {leg} (length {g.rod_length:g} m) cannot reach its spherical joint"
-    if code == K.STROKE:
+    if code == kernels.STROKE:
         return (f"{where}: slider {leg} height {detail[0]:.6g} m outside geometry.stroke "
                 f"[{g.stroke[0]:g}, {g.stroke[1]:g}] m")
-    if code == K.ROD_ANGLE:
+    if code == kernels.ROD_ANGLE:
         return (f"{where}: rod {leg} angle {deg(detail[0]):.4g} deg outside workspace.rod_angle_range "
                 f"[{deg(w.rod_angle_range[0]):.4g}, {deg(w.rod_angle_range[1]):.4g}] deg")
-    if code == K.JOINT_CONE:
+    if code == kernels.JOINT_CONE:
         return (f"{where}: spherical joint {leg} at {deg(detail[0]):.4g} deg from its home direction, "
                 f"beyond workspace.joint_cone {deg(w.joint_cone):.4g} deg")
     return (f"{where}: too near a singularity, 1/cond of the scaled Jacobians {detail[2]:.3g} "

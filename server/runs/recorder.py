@@ -272,7 +272,7 @@ class _GainWatch:
         self._last = now
         try:
             status = _status(self._client)
-        except Exception as exc:  # noqa: BLE001  # a status that fails must not stop the recording
+        except Exception as exc:  # a status that fails must not stop the recording
             self._failed = now
             log.warning("recording %s: loop status unavailable (%s); gains read again later", rec.path, exc)
             return
@@ -320,7 +320,7 @@ def record(client: LoopHandle, path: str | Path, metadata: Mapping[str, Any] | N
     def work() -> None:
         try:
             rec.run(stop, poll_interval=poll_interval, on_poll=watch)
-        except Exception as exc:  # noqa: BLE001  # handed to the block's end: a recording never fails silently
+        except Exception as exc:  # handed to the block's end: a recording never fails silently
             failure.append(exc)
 
     thread = threading.Thread(target=work, name="prs3-recorder", daemon=True)

@@ -116,7 +116,8 @@ def test_serve_is_reserved_and_says_so(capsys):
     assert code != 0 and "not part of this release" in err
 
 
-@pytest.mark.skipif(shutil.which("prs3") is None and not (sys.prefix and shutil.which("prs3", path=f"{sys.prefix}/bin")),
+@pytest.mark.skipif(shutil.which("prs3") is None
+                    and not (sys.prefix and shutil.which("prs3", path=f"{sys.prefix}/bin")),
                     reason="console script not installed")
 def test_console_script_runs():
     """The installed prs3 script runs as a process and prints JSON."""
@@ -168,6 +169,6 @@ def test_bad_argument_is_one_line_and_nonzero_before_any_work(capsys, tmp_path, 
 
 def test_bad_argument_with_json_prints_an_error_object(capsys):
     """With --json a bad argument also prints {"error", "reason": "argument"} on stdout."""
-    code, out, err = _run(capsys, "workspace", "--steps", "20000", "--json")
+    code, out, _err = _run(capsys, "workspace", "--steps", "20000", "--json")
     assert code == 2 and json.loads(out) == {"error": "--steps = 20000 must be an integer in [2, 1001]",
                                              "reason": "argument"}

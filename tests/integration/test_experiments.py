@@ -17,9 +17,20 @@ import pytest
 from server.cli import main
 from server.control import BUILTIN_CONTROLLERS, create_controller
 from server.errors import ConfigError
-from server.experiments import (POINT_TO_POINT_LAWS, POINT_TO_POINT_ON_TRACKING, SWEEP_LAWS, TRACKING_LAWS,
-                                Conditions, bandwidth, choose_gains, prepare, run_point_to_point, run_sweep,
-                                run_tracking, write_outputs)
+from server.experiments import (
+    POINT_TO_POINT_LAWS,
+    POINT_TO_POINT_ON_TRACKING,
+    SWEEP_LAWS,
+    TRACKING_LAWS,
+    Conditions,
+    bandwidth,
+    choose_gains,
+    prepare,
+    run_point_to_point,
+    run_sweep,
+    run_tracking,
+    write_outputs,
+)
 from server.experiments.references import sweep_frequencies
 from server.runs import COLUMNS, read_run
 
@@ -87,7 +98,8 @@ def test_tracking_figures_show_the_papers_pair(tracking10, tmp_path):
     log = tracking10.logs["paden-panja"]
     assert run.metadata.producer == "experiment" and run.metadata.controller == "paden-panja"
     assert run.metadata.period == 0.01 and run.metadata.gains and run.summary.samples == len(log.t)
-    assert np.array_equal(run["sliders"], log.sliders) and np.array_equal(run["pose_ref"], tracking10.task_reference["paden-panja"])
+    assert np.array_equal(run["sliders"], log.sliders)
+    assert np.array_equal(run["pose_ref"], tracking10.task_reference["paden-panja"])
     assert len(files["logs"]) == len(tracking10.rows)
 
 
@@ -97,7 +109,7 @@ def test_sweep_pid_slope_larger_than_paden(setup10, tmp_path):
     slopes = result.summary["slope_m_per_hz"]
     assert set(slopes) == set(SWEEP_LAWS) and slopes["pid"] > slopes["paden-panja"] > 0.0
     rms = result.summary["rms_m"]
-    assert all(p > q for p, q in zip(rms["pid"], rms["paden-panja"]))
+    assert all(p > q for p, q in zip(rms["pid"], rms["paden-panja"], strict=True))
     assert len(result.rows) == 8 and {r.frequency for r in result.rows} == set(result.summary["frequencies_hz"])
     files = write_outputs(result, tmp_path)
     assert (tmp_path / "fig10_rms_vs_frequency.png").stat().st_size > 10_000 and len(files["logs"]) == 8

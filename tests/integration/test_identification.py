@@ -1,4 +1,7 @@
-"""Dynamic parameter identification on the virtual robot (server.experiments.identification, server.model.identification)."""
+"""Dynamic parameter identification on the virtual robot.
+
+server.experiments.identification (the procedure) and server.model.identification (the estimate).
+"""
 
 from __future__ import annotations
 
@@ -9,9 +12,9 @@ import pytest
 import tomli_w
 
 from server.errors import ConfigError
+from server.experiments.identification import identify
 from server.model import Robot, load_robot
 from server.model.estimation import IllConditionedError
-from server.experiments.identification import identify
 from server.model.identification import measured_rows
 from server.model.model_file import load_model
 
@@ -101,5 +104,5 @@ def test_data_without_motion_are_refused():
     k, f, j = measured_rows(ROBOT, base, log)
     from server.model.estimation import relevant_parameters
 
-    with pytest.raises(IllConditionedError, match="too few|ill-conditioned"):
+    with pytest.raises(IllConditionedError, match=r"too few|ill-conditioned"):
         relevant_parameters(k, f, j)

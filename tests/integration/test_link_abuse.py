@@ -1,4 +1,4 @@
-"""The real loop process against a hostile command socket: nothing runs, stalls, blocks or grows, the e-stop goes first."""
+"""The real loop process against a hostile command socket: nothing runs, stalls, blocks or grows; e-stop first."""
 
 from __future__ import annotations
 
@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from server.control.link import commands as C
+from server.control.link import commands
 from server.control.link.channel import socket_path
 from server.control.link.client import LoopClient
 from server.control.link.options import LoopOptions
 from server.control.link.wire import COMMAND_CODEC, REPLY_CODEC, frame_length
-from server.control.safety.supervisor import SafetyState as S
+from server.control.safety.supervisor import SafetyState
 from server.control.trajectories import MultiSine, SineComponent
 from server.errors import SharedStateError
 from server.model import load_robot
@@ -29,7 +29,7 @@ HOME = ROBOT.home.sliders
 MAX_PERIOD = 10e-3
 """No period of the loop may stretch beyond this under any abuse [s]: the stalls this file guards
 against were 18-135 ms; a quiet loop on a shared 2-core machine already shows 4-6 ms now and then."""
-FAULTS = {S.FAULT.code, S.ESTOP.code}
+FAULTS = {SafetyState.FAULT.code, SafetyState.ESTOP.code}
 
 
 @pytest.fixture(scope="module")
@@ -96,11 +96,11 @@ def anonymous_kb(pid: int) -> int:
 
 
 def to_ready_at_home(c: LoopClient) -> None:
-    if c.safety_state() in (S.FAULT, S.ESTOP):
+    if c.safety_state() in (SafetyState.FAULT, SafetyState.ESTOP):
         deadline = time.monotonic() + 10.0
         while not c.reset().accepted and time.monotonic() < deadline:  # a category-1 stop brakes first
             time.sleep(0.1)
-    if c.safety_state() is S.IDLE:
+    if c.safety_state() is SafetyState.IDLE:
         if not c.status().homed:
             ok(c.home())
         ok(c.enable())
@@ -127,7 +127,7 @@ def test_a_pickle_payload_runs_nothing_in_the_loop_process(client, tmp_path):
     assert read_reply(raw).reason.startswith("framing broken")
     time.sleep(0.3)
     assert not marker.exists()
-    assert client.safety_state() not in (S.FAULT, S.ESTOP)
+    assert client.safety_state() not in (SafetyState.FAULT, SafetyState.ESTOP)
     assert_kept_its_period(client, start)
 
 
@@ -142,12 +142,12 @@ def test_four_megabyte_frames_close_the_connection_and_the_loop_keeps_its_period
             pass
         sock.close()
     time.sleep(0.2)
-    ok(client.send(C.Heartbeat(t=0.0)))
+    ok(client.send(commands.Heartbeat(t=0.0)))
     assert_kept_its_period(client, start)
 
 
 def test_a_thousand_idle_connections_are_capped_and_threads_and_memory_stay_flat(client):
-    """1 000 idle connections: at most 64 are kept, the rest refused; the loop process gains no thread, little memory."""
+    """1 000 idle connections: at most 64 kept, the rest refused; the loop process gains no thread, little memory."""
     pid = client.state.owner_pid
     threads0, anon0 = tasks(pid), anonymous_kb(pid)
     start = client.state.written
@@ -163,19 +163,19 @@ def test_a_thousand_idle_connections_are_capped_and_threads_and_memory_stay_flat
     assert 1000 - 64 <= refused <= 1000 - 63  # the client's own link holds one of the 64
     assert tasks(pid) == threads0
     assert anonymous_kb(pid) - anon0 < 4096
-    ok(client.send(C.Heartbeat(t=0.0)))  # the operator's link still works
+    ok(client.send(commands.Heartbeat(t=0.0)))  # the operator's link still works
     for s in socks:
         s.close()
     assert_kept_its_period(client, start)
 
 
 def test_a_client_that_never_reads_its_answers_is_dropped_and_the_loop_runs(client):
-    """A front end sending thousands of commands without reading: dropped, never waited for; the loop keeps its period."""
+    """A front end sending thousands of commands unread: dropped, never waited for; the loop keeps its period."""
     start = client.state.written
     greedy = connect(client)
     greedy.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)
     greedy.settimeout(2.0)
-    frame = COMMAND_CODEC.encode(C.StatusQuery(id=1))  # the biggest answer there is
+    frame = COMMAND_CODEC.encode(commands.StatusQuery(id=1))  # the biggest answer there is
     sent = 0
     try:
         for _ in range(20000):
@@ -191,7 +191,7 @@ def test_a_client_that_never_reads_its_answers_is_dropped_and_the_loop_runs(clie
                 break
         except (ConnectionResetError, TimeoutError):
             break
-    ok(client.send(C.Heartbeat(t=0.0)))
+    ok(client.send(commands.Heartbeat(t=0.0)))
     assert_kept_its_period(client, start)
 
 
@@ -224,7 +224,7 @@ def test_a_five_minute_plan_is_checked_without_stretching_a_period(client):
 def test_an_estop_under_a_flood_of_heartbeats_latches_within_three_periods(client):
     """250 clients x 40 pipelined heartbeats: the operator's e-stop still latches within 3 periods of its request."""
     to_ready_at_home(client)
-    frames = b"".join(COMMAND_CODEC.encode(C.Heartbeat(t=0.0, id=i + 1)) for i in range(40))
+    frames = b"".join(COMMAND_CODEC.encode(commands.Heartbeat(t=0.0, id=i + 1)) for i in range(40))
     flood = []
     for _ in range(250):
         s = connect(client)
@@ -239,7 +239,7 @@ def test_an_estop_under_a_flood_of_heartbeats_latches_within_three_periods(clien
     ok(client.estop("flood"))
     client.wait_state("estop", 1)
     rec = records_since(client, asked)
-    latched = int(np.flatnonzero(rec["state"] == S.ESTOP.code)[0])
+    latched = int(np.flatnonzero(rec["state"] == SafetyState.ESTOP.code)[0])
     assert latched <= 3, f"e-stop latched {latched} periods after it was asked for"
     for s in flood:
         s.close()

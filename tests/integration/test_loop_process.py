@@ -15,11 +15,11 @@ import pytest
 
 from server.control.link.client import LoopClient
 from server.control.link.options import LoopOptions
-from server.runs import read_run, record
-from server.control.safety.supervisor import SafetyState as S
+from server.control.safety.supervisor import SafetyState
 from server.control.trajectories import PointToPoint
+from server.errors import ConfigError, SharedStateError
 from server.model import load_robot
-from server.errors import SharedStateError
+from server.runs import read_run, record
 
 ROBOT = load_robot()
 HOME = ROBOT.home.sliders
@@ -34,6 +34,10 @@ def ok(reply):
 def client(tmp_path_factory):
     # Category 0 and no brakes: after a fault the platform sinks onto its stops, where these tests
     # home it again (known pose: parked). Category 1 with brakes: tests/integration/test_guardian.py.
+    # The extra loops some tests start while this one runs are not real-time (realtime=False) unless
+    # the test needs it: several SCHED_FIFO loops spinning on one CPU can pass the kernel's real-time
+    # budget (sched_rt_runtime_us, 95 % of a second), which then stops them all for the rest of the
+    # second: a 50 ms stall and a watchdog fault in whichever test runs then.
     from server.model.params import default_robot_path
 
     text = default_robot_path().read_text()
@@ -50,9 +54,9 @@ def client(tmp_path_factory):
 
 
 def to_ready_at_home(c: LoopClient) -> None:
-    if c.safety_state() in (S.FAULT, S.ESTOP):
+    if c.safety_state() in (SafetyState.FAULT, SafetyState.ESTOP):
         ok(c.reset())
-    if c.safety_state() is S.IDLE:
+    if c.safety_state() is SafetyState.IDLE:
         if not c.status().homed:
             ok(c.home())
         ok(c.enable())
@@ -77,7 +81,7 @@ def test_full_session_through_the_process(client):
     assert snap.volts == (0.0, 0.0, 0.0)
     assert not client.enable().accepted
     ok(client.reset())
-    assert client.status().state is S.IDLE
+    assert client.status().state is SafetyState.IDLE
 
 
 def test_nan_gain_and_bad_trajectory_are_rejected_with_reasons(client):
@@ -87,14 +91,14 @@ def test_nan_gain_and_bad_trajectory_are_rejected_with_reasons(client):
     assert not reply.accepted and "'kp' [N/m]" in reply.reason and "finite" in reply.reason
     reply = client.run_trajectory(PointToPoint((0.45, 0.0, 0.0), (0.45, 0.6, 0.0), 1.0))
     assert not reply.accepted and "leaves the workspace" in reply.reason
-    assert client.safety_state() is S.READY
+    assert client.safety_state() is SafetyState.READY
 
 
 def test_long_planned_trajectory_is_checked_off_the_loop_thread_and_unplanned_ones_refused(client):
     """A 120 s multi-sine (120 001 samples, planned on the front end): the loop's receiving thread
     checks every sample and the loop plays it without a fault. A task trajectory sent unplanned
     is refused with the reason (planning is the front end's work)."""
-    from server.control.link import commands as C
+    from server.control.link import commands
     from server.control.trajectories import MultiSine, SineComponent
 
     to_ready_at_home(client)
@@ -104,10 +108,10 @@ def test_long_planned_trajectory_is_checked_off_the_loop_thread_and_unplanned_on
     ok(client.run_trajectory(sines, "long"))
     client.wait_state("running", 2)
     time.sleep(1.0)
-    assert client.safety_state() is S.RUNNING, client.status().cause
+    assert client.safety_state() is SafetyState.RUNNING, client.status().cause
     ok(client.stop_motion())
     client.wait_state("ready", 5)
-    reply = client.send(C.RunTrajectory(trajectory=PointToPoint(home, (0.46, 0.0, 0.0), 1.0)))
+    reply = client.send(commands.RunTrajectory(trajectory=PointToPoint(home, (0.46, 0.0, 0.0), 1.0)))
     assert not reply.accepted and "not planned" in reply.reason and "LoopClient.run_trajectory" in reply.reason
 
 
@@ -194,8 +198,8 @@ def test_encoder_glitch_in_the_process_faults_with_zero_volts_in_that_period(cli
         jump = np.flatnonzero(np.abs(np.diff(rec["sliders"][:, 1])) > 0.01)
         assert jump.size, "the injected jump never showed in the records"
         k = int(jump[0]) + 1
-        assert int(rec["state"][k - 1]) == S.READY.code and np.any(rec["volts"][k - 1] != 0.0)
-        assert int(rec["state"][k]) == S.FAULT.code, "not in fault in the period that read the jump"
+        assert int(rec["state"][k - 1]) == SafetyState.READY.code and np.any(rec["volts"][k - 1] != 0.0)
+        assert int(rec["state"][k]) == SafetyState.FAULT.code, "not in fault in the period that read the jump"
         assert np.all(rec["volts"][k] == 0.0)
         assert np.all(np.diff(rec["index"].astype(np.int64)) == 1)
         assert client.status().cause == "encoder_jump"
@@ -212,7 +216,7 @@ def _dead_card(c: LoopClient, kind: str) -> None:
     i0 = c.snapshot().index
     time.sleep(0.3)
     assert c.process.is_alive() and c.snapshot().index > i0 + 150  # still cycling, still publishing
-    assert c.safety_state() is S.FAULT
+    assert c.safety_state() is SafetyState.FAULT
     assert not c.reset().accepted  # the card is still dead
 
 
@@ -282,7 +286,7 @@ def test_front_end_killed_loop_parks_and_a_new_front_end_reattaches(client):
         assert proc.stdout.readline().strip() == "ready"
         client.pause_heartbeat()
         time.sleep(1.0)
-        assert client.safety_state() is S.READY  # the other front end's heartbeat keeps it up
+        assert client.safety_state() is SafetyState.READY  # the other front end's heartbeat keeps it up
         proc.kill()
         proc.wait()
         client.wait_state("parking", 3)
@@ -323,10 +327,17 @@ def test_command_threads_run_below_the_loop_on_its_cpu(client):
 
 
 def test_a_loop_that_cannot_start_says_so_with_its_exit_code(tmp_path):
-    """A robot file that does not exist: the process exits, and start() raises (no hang)."""
+    """A robot file the loop process cannot load (the front end was handed its robot, so it did not read the
+    file first): the process exits, and start() raises with its exit code (no hang)."""
     with pytest.raises(SharedStateError, match=r"did not start \(exit code 1\)"):
         LoopClient.start(LoopOptions(name=f"prs3_tbad{os.getpid()}", robot_file=str(tmp_path / "missing.toml")),
-                         startup_timeout=60.0)
+                         robot=load_robot(), startup_timeout=60.0)
+
+
+def test_a_missing_robot_file_is_refused_before_the_process_starts(tmp_path):
+    """start() reads the robot file first: a missing one is a ConfigError naming it, and no process is spawned."""
+    with pytest.raises(ConfigError, match=r"missing\.toml"):
+        LoopClient.start(LoopOptions(name=f"prs3_tbad{os.getpid()}", robot_file=str(tmp_path / "missing.toml")))
 
 
 # -- issue 9: the loop cannot be crashed, hijacked or blinded from outside ---------------------------
@@ -354,21 +365,22 @@ def test_malformed_commands_mid_trajectory_are_refused_and_the_loop_plays_on(cli
     """The five crash variants of issue 9 (no controller name, Jog/Heartbeat with 10**400, an array as the
     homing method, an id beyond int64) sent mid-trajectory: each refused with its field, the process alive,
     still running the trajectory."""
-    from server.control.link import commands as C
+    from server.control.link import commands
 
     to_ready_at_home(client)
     ok(client.run_trajectory(PointToPoint((0.45, 0.0, 0.0), (0.46, 0.0, 0.0), 3.0), "crash variants"))
     try:
         client.wait_state("running", 2)
-        variants = {"name": _forged(C.SelectController, name=None, id=901),
-                    "rates": _forged(C.Jog, rates=(10 ** 400, 0.0, 0.0), id=902),
-                    "t": _forged(C.Heartbeat, t=10 ** 400, id=903),
-                    "method": _forged(C.Home, method=np.array([1, 2, 3]), id=904), "id": _forged(C.Park, id=1 << 70)}
+        variants = {"name": _forged(commands.SelectController, name=None, id=901),
+                    "rates": _forged(commands.Jog, rates=(10 ** 400, 0.0, 0.0), id=902),
+                    "t": _forged(commands.Heartbeat, t=10 ** 400, id=903),
+                    "method": _forged(commands.Home, method=np.array([1, 2, 3]), id=904),
+                    "id": _forged(commands.Park, id=1 << 70)}
         for field, cmd in variants.items():
             reply = client.send(cmd)
             assert not reply.accepted and field in reply.reason, (field, reply)
-        assert client.process.is_alive() and client.snapshot().state is S.RUNNING
-        assert client.status().state is S.RUNNING
+        assert client.process.is_alive() and client.snapshot().state is SafetyState.RUNNING
+        assert client.status().state is SafetyState.RUNNING
     finally:
         client.stop_motion()
 
@@ -378,11 +390,11 @@ def test_the_snapshot_after_an_ack_shows_the_command_and_a_limited_jog_says_so(c
     to_ready_at_home(client)
     try:
         reply = ok(client.jog((1e6, 0.0, 0.0)))
-        assert client.snapshot().state is S.RUNNING
+        assert client.snapshot().state is SafetyState.RUNNING
         assert "limited to max_speed" in reply.message and "heave" in reply.message
     finally:
         ok(client.stop_motion())
-    assert client.snapshot().state is S.READY
+    assert client.snapshot().state is SafetyState.READY
 
 
 @pytest.mark.parametrize("cause", ["", None, "c" * 65], ids=["empty", "none", "65-chars"])
@@ -395,8 +407,8 @@ def test_estop_with_any_cause_latches_within_three_periods(client, cause):
     reader = client.reader("oldest")
     rec = reader.drain()
     rec = rec[rec["index"] >= before]
-    first = int(rec["index"][np.flatnonzero(rec["state"] == S.ESTOP.code)[0]])
-    assert first - before <= 3 and snap.state is S.ESTOP
+    first = int(rec["index"][np.flatnonzero(rec["state"] == SafetyState.ESTOP.code)[0]])
+    assert first - before <= 3 and snap.state is SafetyState.ESTOP
     _settled_on_the_stops(client)
     ok(client.reset())
 
@@ -440,7 +452,7 @@ def test_a_viewer_may_estop(client):
     viewer = LoopClient.attach(client.name)
     try:
         ok(viewer.estop("viewer saw a problem"))
-        assert viewer.snapshot().state is S.ESTOP and client.status().cause
+        assert viewer.snapshot().state is SafetyState.ESTOP and client.status().cause
     finally:
         viewer.close()
     _settled_on_the_stops(client)
@@ -497,7 +509,7 @@ def test_a_start_that_fails_after_the_spawn_leaves_no_process(monkeypatch):
     before = set(_loop_children())  # the module's own loop runs as a child too
     monkeypatch.setattr(LoopClient, "_warm_planner", broken)
     with pytest.raises(TrajectoryError, match="planner broken"):
-        LoopClient.start(LoopOptions(name=name, prime_cache=False))
+        LoopClient.start(LoopOptions(name=name, prime_cache=False, realtime=False))
     assert set(_loop_children()) == before and running_pid(name) is None
 
 
@@ -507,18 +519,18 @@ def test_a_sigkilled_loop_is_reported_dead_not_running():
     import contextlib
     import signal
 
-    from server.control.link import commands as C
+    from server.control.link import commands
     from server.control.link.channel import socket_path
     from server.control.link.shm import SharedState
     from server.errors import LoopDeadError
 
-    c = LoopClient.start(LoopOptions(name=_unique(), heartbeat_timeout=math.inf, prime_cache=False))
+    c = LoopClient.start(LoopOptions(name=_unique(), heartbeat_timeout=math.inf, prime_cache=False, realtime=False))
     viewer = LoopClient.attach(c.name)
     try:
-        assert viewer.snapshot().state is S.IDLE and viewer.dead_after == pytest.approx(0.5)
+        assert viewer.snapshot().state is SafetyState.IDLE and viewer.dead_after == pytest.approx(0.5)
         os.kill(c.process.pid, signal.SIGKILL)
         time.sleep(viewer.dead_after + 0.1)
-        for read in (viewer.snapshot, viewer.status, c.snapshot, lambda: c.send(C.Park())):
+        for read in (viewer.snapshot, viewer.status, c.snapshot, lambda: c.send(commands.Park())):
             with pytest.raises(LoopDeadError, match=r"(dead|frozen).*s"):
                 read()
     finally:
@@ -542,20 +554,20 @@ def test_category_1_estop_word_in_the_process_brakes_to_rest_and_the_brakes_hold
     the raised platform then stays within 1 mm for 2 s."""
     from server.io.sim_card import SimCard, card_name
 
-    c = LoopClient.start(LoopOptions(name=f"t_c1_{os.getpid()}", heartbeat_timeout=math.inf))
+    c = LoopClient.start(LoopOptions(name=f"t_c1_{os.getpid()}", heartbeat_timeout=math.inf, realtime=False))
     card = SimCard.attach(card_name(c.name))
     try:
         ok(c.home())
         ok(c.enable())
         ok(c.move_sliders(HOME, duration=1.0, max_speed=0.1))
         time.sleep(0.8)
-        assert c.safety_state() is S.RUNNING
+        assert c.safety_state() is SafetyState.RUNNING
         before = c.state.written
         c.state.request_estop("test")
         c.wait_state("estop", 1)
         rec = c.reader("oldest").drain()
         rec = rec[rec["index"] >= before]
-        k = int(np.flatnonzero(rec["state"] == S.ESTOP.code)[0])
+        k = int(np.flatnonzero(rec["state"] == SafetyState.ESTOP.code)[0])
         assert int(rec["index"][k]) - before <= 2 and np.any(rec["volts"][k] != 0.0)  # latched, braking
         snap = _stopped(c, ROBOT.params.safety.max_braking_time + 0.5)
         assert snap.volts == (0.0, 0.0, 0.0) and card.brakes_engaged and not card.enable

@@ -12,11 +12,11 @@ from hypothesis import strategies as st
 from server.control.trajectories.braking import BrakingSource
 from server.errors import TrajectoryError
 
-speeds = st.floats(-0.5, 0.5, allow_nan=False)
+slider_velocity = st.floats(-0.5, 0.5, allow_nan=False)
 
 
 @settings(derandomize=True, max_examples=60, deadline=None)
-@given(v=st.tuples(speeds, speeds, speeds), a=st.floats(0.5, 50.0))
+@given(v=st.tuples(slider_velocity, slider_velocity, slider_velocity), a=st.floats(0.5, 50.0))
 def test_each_slider_stops_at_v_squared_over_2a_with_continuous_velocity(v, a):
     """Every slider rests at s0 + v|v|/2a after |v|/a; the speed falls at a and never reverses."""
     s0 = np.array([0.1, 0.2, 0.3])

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from server.control.link import commands as C
+from server.control.link import commands
 from server.control.link.channel import CommandClient, CommandServer, socket_path
 from server.control.link.wire import COMMAND_CODEC, REPLY_CODEC, frame_length
 from server.errors import SharedStateError
@@ -39,16 +39,16 @@ class _Loop:
 
     def __init__(self, server: CommandServer, period: float = 1e-3) -> None:
         self.server, self.period = server, period
-        self.handled: list[C.Command] = []
+        self.handled: list[commands.Command] = []
         self.running = threading.Event()
         self.running.set()
         self._stop = False
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
-    def handle(self, command: C.Command) -> str | None:
+    def handle(self, command: commands.Command) -> str | None:
         self.handled.append(command)
-        return "no jogging here" if isinstance(command, C.Jog) else None
+        return "no jogging here" if isinstance(command, commands.Jog) else None
 
     def _run(self) -> None:
         while not self._stop:
@@ -111,10 +111,10 @@ def test_requests_are_answered_by_id(served):
     """Accepted, rejected (with the handler's reason) and pipelined commands each get their own answer."""
     server, _, _ = served
     client = CommandClient(server.path.stem)
-    assert client.request(C.Enable(id=1)) == C.Ack(1, "enable")
-    assert client.request(C.Jog(rates=(0.0, 0.0, 0.0), id=2)) == C.Reject(2, "jog", "no jogging here")
+    assert client.request(commands.Enable(id=1)) == commands.Ack(1, "enable")
+    assert client.request(commands.Jog(rates=(0.0, 0.0, 0.0), id=2)) == commands.Reject(2, "jog", "no jogging here")
     sock = raw(server)
-    sock.sendall(b"".join(COMMAND_CODEC.encode(C.Heartbeat(t=float(i), id=100 + i)) for i in range(20)))
+    sock.sendall(b"".join(COMMAND_CODEC.encode(commands.Heartbeat(t=float(i), id=100 + i)) for i in range(20)))
     assert sorted(read_reply(sock).id for _ in range(20)) == list(range(100, 120))
     client.close()
     sock.close()
@@ -179,7 +179,7 @@ def test_connections_beyond_the_cap_are_refused_with_a_reason(served):
     held = [raw(server) for _ in range(8)]
     extra = raw(server)
     reply = read_reply(extra)
-    assert isinstance(reply, C.Reject) and "too many connections" in reply.reason
+    assert isinstance(reply, commands.Reject) and "too many connections" in reply.reason
     assert extra.recv(10) == b""
     assert server.refused == 1
     for s in held:
@@ -193,10 +193,10 @@ def test_broken_framing_closes_the_connection_others_go_on(served):
     bad = raw(server)
     bad.sendall(struct.pack("<I", 4_000_000) + b"x" * 1000)
     reply = read_reply(bad)
-    assert isinstance(reply, C.Reject) and "framing broken" in reply.reason
+    assert isinstance(reply, commands.Reject) and "framing broken" in reply.reason
     assert wait_until(lambda: bad.recv(10) == b"")
     client = CommandClient(server.path.stem)
-    assert client.request(C.Enable(id=5)).accepted
+    assert client.request(commands.Enable(id=5)).accepted
     client.close()
 
 
@@ -213,13 +213,13 @@ def test_a_pickle_payload_is_never_unpickled(served, tmp_path):
     framed = raw(server)
     framed.sendall(struct.pack("<I", len(blob)) + blob)
     reply = read_reply(framed)
-    assert isinstance(reply, C.Reject) and "malformed command" in reply.reason
+    assert isinstance(reply, commands.Reject) and "malformed command" in reply.reason
     naked = raw(server)
     naked.sendall(blob)
     time.sleep(0.2)
     assert not marker.exists()
     client = CommandClient(server.path.stem)
-    assert client.request(C.Enable(id=6)).accepted
+    assert client.request(commands.Enable(id=6)).accepted
     client.close()
 
 
@@ -228,7 +228,7 @@ def test_a_client_that_never_reads_is_dropped_not_waited_for(served):
     server, _, _ = served
     greedy = raw(server)
     greedy.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)
-    frame = COMMAND_CODEC.encode(C.Jog(rates=(0.0, 0.0, 0.0), id=1))
+    frame = COMMAND_CODEC.encode(commands.Jog(rates=(0.0, 0.0, 0.0), id=1))
     try:
         for _ in range(20000):
             greedy.sendall(frame)
@@ -236,7 +236,7 @@ def test_a_client_that_never_reads_is_dropped_not_waited_for(served):
         pass
     assert wait_until(lambda: server.dropped >= 1, 10.0)
     client = CommandClient(server.path.stem)
-    assert client.request(C.Enable(id=7)).accepted
+    assert client.request(commands.Enable(id=7)).accepted
     client.close()
 
 
@@ -246,12 +246,12 @@ def test_rates_beyond_the_limit_are_rejected_then_the_peer_dropped(name):
     loop = _Loop(server)
     try:
         sock = raw(server)
-        sock.sendall(b"".join(COMMAND_CODEC.encode(C.Heartbeat(t=0.0, id=i)) for i in range(90)))
+        sock.sendall(b"".join(COMMAND_CODEC.encode(commands.Heartbeat(t=0.0, id=i)) for i in range(90)))
         replies = [read_reply(sock) for _ in range(90)]
         limited = [r for r in replies if not r.accepted and "rate limit" in r.reason]
         assert 25 <= len(limited) <= 40
         try:
-            sock.sendall(b"".join(COMMAND_CODEC.encode(C.Heartbeat(t=0.0, id=i)) for i in range(200)))
+            sock.sendall(b"".join(COMMAND_CODEC.encode(commands.Heartbeat(t=0.0, id=i)) for i in range(200)))
             with pytest.raises(ConnectionResetError):
                 while True:
                     read_reply(sock)
@@ -268,9 +268,9 @@ def test_an_estop_writes_the_word_at_once_even_malformed_and_when_the_loop_is_bu
     server, loop, word = served
     loop.running.clear()
     client = CommandClient(server.path.stem, timeout=2.0)
-    reply = client.request(C.EStop(cause="pedal", id=3))
+    reply = client.request(commands.EStop(cause="pedal", id=3))
     assert reply.accepted and word.causes == ["pedal"]
-    body = struct.pack("<HqH", COMMAND_CODEC.code(C.EStop), 4, 2) + b"\xff\xfe"
+    body = struct.pack("<HqH", COMMAND_CODEC.code(commands.EStop), 4, 2) + b"\xff\xfe"
     sock = raw(server)
     sock.sendall(struct.pack("<I", len(body)) + body)
     assert read_reply(sock).accepted and word.causes == ["pedal", "operator"]
@@ -284,9 +284,9 @@ def test_an_estop_is_not_queued_behind_a_flood(served):
     loop.running.clear()
     floods = [raw(server) for _ in range(6)]
     for s in floods:
-        s.sendall(b"".join(COMMAND_CODEC.encode(C.Heartbeat(t=0.0, id=i)) for i in range(40)))
+        s.sendall(b"".join(COMMAND_CODEC.encode(commands.Heartbeat(t=0.0, id=i)) for i in range(40)))
     client = CommandClient(server.path.stem, timeout=2.0)
-    assert client.request(C.EStop(cause="flood", id=1)).accepted and word.causes == ["flood"]
+    assert client.request(commands.EStop(cause="flood", id=1)).accepted and word.causes == ["flood"]
     assert len(server._inbox) <= 6 * server.max_pending + 1  # the floods wait in their own sockets
     loop.running.set()
     for s in floods:
@@ -296,21 +296,22 @@ def test_an_estop_is_not_queued_behind_a_flood(served):
 
 
 def test_plans_are_prechecked_on_their_own_thread(served):
-    """A RunTrajectory goes through precheck (off the loop's thread) before it is queued; a Reject from it is answered."""
+    """A RunTrajectory goes through precheck (off the loop's thread) before it is queued; its Reject is answered."""
     server, loop, _ = served
     threads: list[str] = []
 
     def precheck(item):
         threads.append(threading.current_thread().name)
-        return C.Reject(item.id, item.kind, "plan refused") if item.description == "bad" else item
+        return commands.Reject(item.id, item.kind, "plan refused") if item.description == "bad" else item
 
     server.precheck = precheck
     client = CommandClient(server.path.stem)
     plan = "prs3_plan_0123456789abcdef"
-    assert client.request(C.RunTrajectory(plan=plan, description="bad", id=1)) == C.Reject(1, "trajectory", "plan refused")
-    assert client.request(C.RunTrajectory(plan=plan, description="ok", id=2)).accepted
+    refused = commands.Reject(1, "trajectory", "plan refused")
+    assert client.request(commands.RunTrajectory(plan=plan, description="bad", id=1)) == refused
+    assert client.request(commands.RunTrajectory(plan=plan, description="ok", id=2)).accepted
     assert threads == ["prs3-plans", "prs3-plans"]
-    assert [c.description for c in loop.handled if isinstance(c, C.RunTrajectory)] == ["ok"]
+    assert [c.description for c in loop.handled if isinstance(c, commands.RunTrajectory)] == ["ok"]
     client.close()
 
 
@@ -323,11 +324,11 @@ def test_a_handler_exception_becomes_a_reject(name):
 
     client = CommandClient(name)
     result: list[object] = []
-    t = threading.Thread(target=lambda: result.append(client.request(C.Enable(id=9))))
+    t = threading.Thread(target=lambda: result.append(client.request(commands.Enable(id=9))))
     t.start()
     assert wait_until(lambda: server.drain(boom) == 1)
     t.join()
-    assert result == [C.Reject(9, "enable", "internal error: RuntimeError: bug")]
+    assert result == [commands.Reject(9, "enable", "internal error: RuntimeError: bug")]
     client.close()
     server.close()
 
@@ -336,12 +337,12 @@ def test_a_client_times_out_and_reconnects(name):
     """No answer within the timeout is a Reject "timeout"; a dropped link is a Reject "link" and then reconnects."""
     server = CommandServer(name)
     client = CommandClient(name, timeout=0.2)
-    assert client.request(C.Enable(id=1)).reason.startswith("timeout")
+    assert client.request(commands.Enable(id=1)).reason.startswith("timeout")
     for conn in list(server._conns.values()):
         conn.sock.shutdown(socket.SHUT_RDWR)
-    assert client.request(C.Enable(id=2)).reason.startswith("link")
+    assert client.request(commands.Enable(id=2)).reason.startswith("link")
     loop = _Loop(server)
-    assert client.request(C.Enable(id=3)) == C.Ack(3, "enable")
+    assert client.request(commands.Enable(id=3)) == commands.Ack(3, "enable")
     loop.stop()
     client.close()
     server.close()
@@ -361,8 +362,8 @@ def test_peers_of_another_user_are_refused(served):
             libc.setfsuid(0)
             sock = raw(server)
             reply = read_reply(sock)
-            code = 0 if isinstance(reply, C.Reject) and "uid 65534" in reply.reason else 2
-        except BaseException:  # noqa: BLE001 - reported through the exit code
+            code = 0 if isinstance(reply, commands.Reject) and "uid 65534" in reply.reason else 2
+        except BaseException:  # reported through the exit code
             code = 3
         finally:
             os.write(w, bytes([code]))
@@ -387,11 +388,11 @@ def test_without_a_shared_block_an_estop_is_handled_before_queued_commands(name)
     server = CommandServer(name)
     try:
         sock = raw(server)
-        sock.sendall(b"".join(COMMAND_CODEC.encode(C.Heartbeat(t=0.0, id=i + 1)) for i in range(5)))
+        sock.sendall(b"".join(COMMAND_CODEC.encode(commands.Heartbeat(t=0.0, id=i + 1)) for i in range(5)))
         assert wait_until(lambda: len(server._inbox) == 5)
-        sock.sendall(COMMAND_CODEC.encode(C.EStop(cause="pedal", id=99)))
+        sock.sendall(COMMAND_CODEC.encode(commands.EStop(cause="pedal", id=99)))
         assert wait_until(lambda: len(server._inbox) == 6)
-        handled: list[C.Command] = []
+        handled: list[commands.Command] = []
         server.drain(lambda c: handled.append(c))
         assert [c.id for c in handled] == [99, 1, 2, 3, 4, 5]
         sock.close()

@@ -7,7 +7,7 @@ import pytest
 
 from server.errors import HardwareError
 from server.io import ComediHardware, Lifecycle, Status
-from server.io import _libcomedi as C
+from server.io import _libcomedi as libcomedi
 from server.io.comedi import make_safe
 from server.model.params import load_params
 from tests.hardware_fakes import FakeComedi, FakeSubdevice, counter_card, dio_card, pci1720
@@ -34,16 +34,20 @@ def test_configure_call_sequence_is_exact():
                 ("comedi_get_driver_name", AO),
                 ("comedi_get_n_subdevices", AO), ("comedi_get_subdevice_type", AO, 0), ("comedi_get_n_channels", AO, 0)]
     for ch in range(3):
-        expected += [("comedi_find_range", AO, 0, ch, C.UNIT_VOLT, -10.0, 10.0), ("comedi_get_range", AO, 0, ch, 3),
+        expected += [("comedi_find_range", AO, 0, ch, libcomedi.UNIT_VOLT, -10.0, 10.0),
+                     ("comedi_get_range", AO, 0, ch, 3),
                      ("comedi_get_maxdata", AO, 0, ch)]
-    expected += [("comedi_get_n_subdevices", CNT), ("comedi_get_subdevice_type", CNT, 0), ("comedi_get_n_channels", CNT, 0)]
+    expected += [("comedi_get_n_subdevices", CNT), ("comedi_get_subdevice_type", CNT, 0),
+                 ("comedi_get_n_channels", CNT, 0)]
     expected += [("comedi_get_maxdata", CNT, 0, ch) for ch in range(3)]
-    expected += [("comedi_get_n_subdevices", DIO), ("comedi_get_subdevice_type", DIO, 0), ("comedi_get_n_channels", DIO, 0),
-                 ("comedi_dio_config", DIO, 0, 0, C.COMEDI_OUTPUT), ("comedi_dio_config", DIO, 0, 1, C.COMEDI_OUTPUT),
-                 ("comedi_dio_config", DIO, 0, 2, C.COMEDI_OUTPUT),
+    expected += [("comedi_get_n_subdevices", DIO), ("comedi_get_subdevice_type", DIO, 0),
+                 ("comedi_get_n_channels", DIO, 0),
+                 ("comedi_dio_config", DIO, 0, 0, libcomedi.COMEDI_OUTPUT),
+                 ("comedi_dio_config", DIO, 0, 1, libcomedi.COMEDI_OUTPUT),
+                 ("comedi_dio_config", DIO, 0, 2, libcomedi.COMEDI_OUTPUT),
                  ("comedi_dio_write", DIO, 0, 0, 0), ("comedi_dio_write", DIO, 0, 1, 0)]
-    expected += [("comedi_data_write", AO, 0, ch, 3, C.AREF_GROUND, 2048) for ch in range(3)]
-    expected += [("comedi_data_read", CNT, 0, ch, 0, C.AREF_GROUND) for ch in range(3)]
+    expected += [("comedi_data_write", AO, 0, ch, 3, libcomedi.AREF_GROUND, 2048) for ch in range(3)]
+    expected += [("comedi_data_read", CNT, 0, ch, 0, libcomedi.AREF_GROUND) for ch in range(3)]
     assert lib.calls == expected
     assert hw.state is Lifecycle.INACTIVE
 
@@ -54,11 +58,11 @@ def test_activate_writes_zero_then_enables_and_deactivate_reverses():
     mark = len(lib.calls)
     hw.activate()
     zeros = [("comedi_data_write", AO, 0, ch, 3, 0, 2048) for ch in range(3)]
-    assert lib.since(mark) == zeros + [("comedi_dio_write", DIO, 0, 0, 1), ("comedi_dio_write", DIO, 0, 1, 1)]
+    assert lib.since(mark) == [*zeros, ("comedi_dio_write", DIO, 0, 0, 1), ("comedi_dio_write", DIO, 0, 1, 1)]
     assert not hw.brakes_engaged
     mark = len(lib.calls)
     hw.deactivate()
-    assert lib.since(mark) == zeros + [("comedi_dio_write", DIO, 0, 0, 0), ("comedi_dio_write", DIO, 0, 1, 0)]
+    assert lib.since(mark) == [*zeros, ("comedi_dio_write", DIO, 0, 0, 0), ("comedi_dio_write", DIO, 0, 1, 0)]
     assert hw.brakes_engaged
 
 
@@ -84,8 +88,8 @@ def test_write_puts_the_expected_raw_codes(volts, codes):
     hw.set_command(np.array(volts))
     mark = len(lib.calls)
     assert hw.write(0.0, 0.001) is Status.OK
-    assert lib.since(mark) == ([("comedi_data_write", AO, 0, ch, 3, 0, code) for ch, code in zip((3, 1, 0), codes)]
-                               + [("comedi_dio_write", DIO, 0, 2, 1)])
+    writes = [("comedi_data_write", AO, 0, ch, 3, 0, code) for ch, code in zip((3, 1, 0), codes, strict=True)]
+    assert lib.since(mark) == [*writes, ("comedi_dio_write", DIO, 0, 2, 1)]
 
 
 def test_dac_signs_flip_the_code_around_zero():
@@ -137,9 +141,10 @@ def test_handle_error_writes_zero_disables_and_closes_everything():
 def test_shared_device_is_opened_once_and_do_subdevice_is_not_configured():
     """Roles on one device share one handle; a pure DO subdevice needs no comedi_dio_config."""
     devices = {AO: pci1720(), CNT: counter_card()}
-    devices[CNT].subdevices.append(FakeSubdevice(C.SUBD_DO, 8, 1))
-    hw, lib = configured(hardware={"dio_device": CNT, "dio_subdevice": 1}, devices=devices)
-    assert [c for c in lib.calls if c[0] == "comedi_open"] == [("comedi_open", AO.encode()), ("comedi_open", CNT.encode())]
+    devices[CNT].subdevices.append(FakeSubdevice(libcomedi.SUBD_DO, 8, 1))
+    _, lib = configured(hardware={"dio_device": CNT, "dio_subdevice": 1}, devices=devices)
+    opened = [c for c in lib.calls if c[0] == "comedi_open"]
+    assert opened == [("comedi_open", AO.encode()), ("comedi_open", CNT.encode())]
     assert not any(c[0] == "comedi_dio_config" for c in lib.calls)
     assert ("comedi_dio_write", CNT, 1, 0, 0) in lib.calls
 
@@ -151,15 +156,21 @@ def counter16():
 
 
 @pytest.mark.parametrize(("hardware", "devices", "pattern"), [
-    ({}, {AO: pci1720(), DIO: dio_card()}, r"cannot open Comedi device /dev/comedi1 \(hardware.counter_device\): No such file"),
-    ({}, {AO: counter_card(), CNT: counter_card(), DIO: dio_card()}, r"runs Comedi driver 'pcl833', expected hardware.ao_driver = 'adv_pci1720'"),
-    ({"ao_subdevice": 1}, None, r"hardware.ao_subdevice = 1 on /dev/comedi0 is a digital input subdevice, expected analog output"),
+    ({}, {AO: pci1720(), DIO: dio_card()},
+     r"cannot open Comedi device /dev/comedi1 \(hardware.counter_device\): No such file"),
+    ({}, {AO: counter_card(), CNT: counter_card(), DIO: dio_card()},
+     r"runs Comedi driver 'pcl833', expected hardware.ao_driver = 'adv_pci1720'"),
+    ({"ao_subdevice": 1}, None,
+     r"hardware.ao_subdevice = 1 on /dev/comedi0 is a digital input subdevice, expected analog output"),
     ({"ao_subdevice": 4}, None, r"hardware.ao_subdevice = 4, but /dev/comedi0 has 2 subdevices"),
-    ({"ao_channels": [0, 1, 4]}, None, r"hardware.ao_channels names channel 4, but /dev/comedi0 subdevice 0 has 4 channels"),
+    ({"ao_channels": [0, 1, 4]}, None,
+     r"hardware.ao_channels names channel 4, but /dev/comedi0 subdevice 0 has 4 channels"),
     ({"ao_range": 2}, None, r"range 2 is \[-5, 5\].*drive.dac_range is \[-10, 10\] V"),
     ({"ao_range": 7}, None, r"has no range hardware.ao_range = 7"),
     ({}, {AO: pci1720(), CNT: counter16(), DIO: dio_card()}, r"counts to 65535, but drive.encoder_counter_bits = 32"),
-    ({}, {AO: pci1720(), CNT: counter_card(), DIO: dio_card(C.SUBD_DI)}, r"hardware.dio_subdevice = 0 on /dev/comedi2 is a digital input subdevice, expected digital output or digital I/O"),
+    ({}, {AO: pci1720(), CNT: counter_card(), DIO: dio_card(libcomedi.SUBD_DI)},
+     r"hardware.dio_subdevice = 0 on /dev/comedi2 is a digital input subdevice, "
+     r"expected digital output or digital I/O"),
 ])
 def test_configure_mismatches_are_clear_errors(hardware, devices, pattern):
     """Every device/driver/subdevice/channel/range/width mismatch is a HardwareError naming key and finding."""
@@ -190,7 +201,7 @@ def test_missing_library_is_a_clear_error_at_configure():
 
 def test_fake_provides_every_bound_function():
     """The fake offers every comedilib function the backend binds (the test covers the real API)."""
-    assert all(callable(getattr(FakeComedi({}), fn, None)) for fn in C.FUNCTIONS)
+    assert all(callable(getattr(FakeComedi({}), fn, None)) for fn in libcomedi.FUNCTIONS)
 
 
 def test_watchdog_output_toggles_on_every_write_in_any_state():
@@ -239,8 +250,9 @@ def test_make_safe_opens_the_cards_and_writes_zero_volts_enable_off_brakes_on():
     make_safe(params, lib=lib)
     expected = [("comedi_open", AO.encode())]
     for ch in (3, 1, 0):
-        expected += [("comedi_find_range", AO, 0, ch, C.UNIT_VOLT, -10.0, 10.0), ("comedi_get_maxdata", AO, 0, ch),
-                     ("comedi_data_write", AO, 0, ch, 3, C.AREF_GROUND, 2048)]
+        expected += [("comedi_find_range", AO, 0, ch, libcomedi.UNIT_VOLT, -10.0, 10.0),
+                     ("comedi_get_maxdata", AO, 0, ch),
+                     ("comedi_data_write", AO, 0, ch, 3, libcomedi.AREF_GROUND, 2048)]
     expected += [("comedi_open", DIO.encode()), ("comedi_dio_write", DIO, 0, 0, 0), ("comedi_dio_write", DIO, 0, 1, 0),
                  ("comedi_close", AO), ("comedi_close", DIO)]
     assert lib.calls == expected

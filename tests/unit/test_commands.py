@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from server.control.link import commands as C
+from server.control.link import commands
 from server.control.link.commands import (
     COMMANDS,
     Ack,
@@ -35,7 +35,7 @@ from server.control.link.sample import Sample
 from server.control.link.shm import RECORD_DTYPE
 from server.control.link.status import LoopStatus
 from server.control.runtime.loop import ControlLoop
-from server.control.safety.supervisor import SafetyState as S
+from server.control.safety.supervisor import SafetyState
 from server.control.trajectories.sources import SliderGoal
 from server.errors import CommandError
 from server.io.homing import parked_sliders
@@ -116,7 +116,7 @@ def test_gain_values_are_left_to_the_law_except_their_form():
     """SetGains takes NaN/inf (the running law refuses them with the gain's unit) but not bools or text."""
     assert SetGains.of({"kp": math.nan}).as_dict()["kp"][0] != 0.0
     assert SetGains.of({"kp": np.array([1.0, 2.0, 3.0])}).as_dict() == {"kp": (1.0, 2.0, 3.0)}
-    with pytest.raises(CommandError, match="gains.kp"):
+    with pytest.raises(CommandError, match=r"gains\.kp"):
         SetGains.of({"kp": "1.0"})
 
 
@@ -125,7 +125,7 @@ def test_gain_values_are_left_to_the_law_except_their_form():
 def test_an_estop_is_never_refused_for_its_cause(cause):
     """Any cause becomes text of at most 96 UTF-8 bytes ("" and None: "operator"); the command validates."""
     stop = EStop(cause=cause)
-    assert isinstance(stop.cause, str) and 0 < len(stop.cause.encode()) <= C.ESTOP_CAUSE_BYTES
+    assert isinstance(stop.cause, str) and 0 < len(stop.cause.encode()) <= commands.ESTOP_CAUSE_BYTES
     assert stop.cause == "operator" or cause not in ("", None)
     assert check(stop) == stop
 
@@ -217,7 +217,8 @@ def _valid(cls: type[Command]) -> Command:
     """A well-formed command of each type (RunTrajectory in-process)."""
     return {SelectController: lambda: SelectController(name="pid"), SetGains: lambda: SetGains.of({"kp": 1000.0}),
             RunTrajectory: lambda: RunTrajectory(trajectory=_Line()), Jog: lambda: Jog(rates=(0.0, 0.0, 0.0)),
-            Heartbeat: lambda: Heartbeat(t=1.0), C.InjectFault: lambda: C.InjectFault(fault="none")}.get(cls, cls)()
+            Heartbeat: lambda: Heartbeat(t=1.0),
+            commands.InjectFault: lambda: commands.InjectFault(fault="none")}.get(cls, cls)()
 
 
 def _forged(cls: type[Command], field: str, value: object) -> Command:
@@ -237,18 +238,18 @@ def _back_to_ready(loop: ControlLoop) -> None:
     """Wherever a command left the loop, bring it back to ready (holding where it is)."""
     for _ in range(4):
         state = loop.supervisor.state
-        if state is S.READY:
+        if state is SafetyState.READY:
             return
-        if state in (S.RUNNING, S.PARKING):
-            loop.submit(C.Stop()) if state is S.RUNNING else loop.run_for(1)
-        elif state in (S.FAULT, S.ESTOP):
-            loop.submit(C.InjectFault(fault="none"))
-            loop.submit(C.Reset())
-        elif state is S.HOMING:
+        if state in (SafetyState.RUNNING, SafetyState.PARKING):
+            loop.submit(commands.Stop()) if state is SafetyState.RUNNING else loop.run_for(1)
+        elif state in (SafetyState.FAULT, SafetyState.ESTOP):
+            loop.submit(commands.InjectFault(fault="none"))
+            loop.submit(commands.Reset())
+        elif state is SafetyState.HOMING:
             loop.submit(EStop())
-        elif state is S.IDLE:
+        elif state is SafetyState.IDLE:
             loop.submit(Home(method="known_pose", confirmed=True, sliders=tuple(loop.hw.positions)))
-            loop.submit(C.Enable())
+            loop.submit(commands.Enable())
         loop.run_for(1)
 
 
@@ -275,12 +276,13 @@ def test_no_field_value_of_any_command_can_raise_out_of_the_loop(start):
             if start == "ready":
                 _back_to_ready(loop)
             _answer_hostile(loop, cls, field, value)
-    assert isinstance(loop.submit(C.StatusQuery()), StatusReply)
+    assert isinstance(loop.submit(commands.StatusQuery()), StatusReply)
 
 
-VALUES = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=20) | st.binary(max_size=8),
-                      lambda inner: st.lists(inner, max_size=4) | st.tuples(inner, inner) | st.tuples(inner, inner, inner),
-                      max_leaves=8)
+VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=20) | st.binary(max_size=8),
+    lambda inner: st.lists(inner, max_size=4) | st.tuples(inner, inner) | st.tuples(inner, inner, inner),
+    max_leaves=8)
 
 
 @settings(derandomize=True, max_examples=300, deadline=None)
@@ -288,9 +290,9 @@ VALUES = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | 
 def test_generated_field_values_never_raise_out_of_the_loop(target, value):
     """Generated values of any type and nesting in any field of any command: always an answer, never an exception."""
     _answer_hostile(LOOP, *target, value)
-    if LOOP.supervisor.state in (S.ESTOP, S.FAULT):
-        LOOP.submit(C.InjectFault(fault="none"))
-        LOOP.submit(C.Reset())
+    if LOOP.supervisor.state in (SafetyState.ESTOP, SafetyState.FAULT):
+        LOOP.submit(commands.InjectFault(fault="none"))
+        LOOP.submit(commands.Reset())
 
 
 def test_a_handler_bug_is_answered_and_logged_not_raised(monkeypatch, caplog):
@@ -301,7 +303,7 @@ def test_a_handler_bug_is_answered_and_logged_not_raised(monkeypatch, caplog):
         raise KeyError("boom")
 
     loop = _loop()
-    monkeypatch.setattr(handlers, "HANDLERS", {**handlers.HANDLERS, C.Park: broken})
+    monkeypatch.setattr(handlers, "HANDLERS", {**handlers.HANDLERS, commands.Park: broken})
     with caplog.at_level("ERROR", logger="prs3.loop"):
         reply = loop.submit(Park())
     assert isinstance(reply, Reject) and reply.reason == "internal error in broken: KeyError: \"'boom'\""
@@ -313,7 +315,7 @@ def test_only_heartbeats_count_as_signs_of_life():
     loop = _loop()
     loop.run_for(10)
     before = loop._last_beat_t
-    loop.submit(C.StatusQuery())
+    loop.submit(commands.StatusQuery())
     loop.submit(SelectController(name="nope"))
     assert loop._last_beat_t == before
     loop.submit(Heartbeat(t=1.0))
@@ -324,10 +326,10 @@ def test_a_jog_beyond_max_speed_says_which_rates_were_limited():
     """jog(1e6 m/s): accepted, and the Ack names the limited axis and max_speed."""
     loop = _loop()
     assert loop.submit(Home(method="known_pose", confirmed=True)).accepted
-    assert loop.submit(C.Enable()).accepted
+    assert loop.submit(commands.Enable()).accepted
     assert loop.submit(RunTrajectory(trajectory=SliderGoal(tuple(ROBOT.home.sliders), 0.5, 0.1, 0.5))).accepted
     loop.run_for(3000)
-    assert loop.supervisor.state is S.READY, loop.supervisor.cause
+    assert loop.supervisor.state is SafetyState.READY, loop.supervisor.cause
     reply = loop.submit(Jog(rates=(1e6, 0.0, 0.0)))
     assert isinstance(reply, Ack) and "limited to max_speed" in reply.message and "heave 1e+06 m/s to 0.02 m/s" \
         in reply.message and "roll" not in reply.message
@@ -340,21 +342,21 @@ def test_status_is_a_typed_value_that_round_trips_through_json():
     """ControlLoop.status() is a LoopStatus; to_json/from_json give it back equal; the reply carries it."""
     loop = _loop()
     status = loop.status()
-    assert isinstance(status, LoopStatus) and status.state is S.IDLE and status.period == pytest.approx(1e-3)
+    assert isinstance(status, LoopStatus) and status.state is SafetyState.IDLE and status.period == pytest.approx(1e-3)
     assert LoopStatus.from_json(status.to_json()) == status
     assert status.to_dict()["state"] == "idle" and status.timing.cycles == 5
     assert set(status.timing.stages) >= {"read", "control", "total"} and "jitter_p99_us" in status.timing.flat()
-    reply = loop.submit(C.StatusQuery(id=9))
+    reply = loop.submit(commands.StatusQuery(id=9))
     assert isinstance(reply, StatusReply) and reply.id == 9 and reply.accepted and reply.status.controller
 
 
 def test_sample_decodes_every_record_field_and_the_flags():
     """Sample.from_record: each field typed (3-vectors as tuples, state as SafetyState), flags decoded."""
     rec = np.zeros(1, RECORD_DTYPE)[0]
-    rec["index"], rec["t"], rec["state"], rec["flags"] = 7, 0.25, S.RUNNING.code, 0b1000_0101
+    rec["index"], rec["t"], rec["state"], rec["flags"] = 7, 0.25, SafetyState.RUNNING.code, 0b1000_0101
     rec["volts"] = (1.0, -2.0, 3.0)
     sample = Sample.from_record(rec)
-    assert sample.index == 7 and sample.t == 0.25 and sample.state is S.RUNNING
+    assert sample.index == 7 and sample.t == 0.25 and sample.state is SafetyState.RUNNING
     assert sample.volts == (1.0, -2.0, 3.0) and isinstance(sample.volts, tuple)
     assert sample.saturated == (True, False, True) and sample.late_cycle and sample.flags == 0b1000_0101
     assert {f.name for f in dataclasses.fields(Sample)} >= set(RECORD_DTYPE.names)

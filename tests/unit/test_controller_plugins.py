@@ -10,8 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from server.control import (ENTRY_POINT_GROUP, Controller, JointReference, available_controllers,
-                            check_controller_class, create_controller, load_controller_file)
+from server.control import (
+    ENTRY_POINT_GROUP,
+    Controller,
+    JointReference,
+    available_controllers,
+    check_controller_class,
+    create_controller,
+    load_controller_file,
+)
 from server.errors import ControllerError, InvalidGain
 from server.model import load_params
 from tests._plant import S0, FakeModel, simulate
@@ -140,7 +147,8 @@ def test_name_clash_with_a_built_in_is_refused(tmp_path):
         class MyPID(PID):
             name = "pid"
     """))
-    with pytest.raises(ControllerError, match="controller name 'pid' .* is already taken by server.control.passivity.PID"):
+    with pytest.raises(ControllerError, match=r"controller name 'pid' .* is already taken by "
+                       r"server\.control\.passivity\.PID"):
         available_controllers([f])
 
 

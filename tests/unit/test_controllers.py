@@ -7,8 +7,19 @@ import math
 import numpy as np
 import pytest
 
-from server.control import (BUILTIN_CONTROLLERS, PDG, PID, GainSpec, InverseDynamicsIntegral, JointReference,
-                            JointState, LawOutput, PadenPanja, available_controllers, create_controller)
+from server.control import (
+    BUILTIN_CONTROLLERS,
+    PDG,
+    PID,
+    GainSpec,
+    InverseDynamicsIntegral,
+    JointReference,
+    JointState,
+    LawOutput,
+    PadenPanja,
+    available_controllers,
+    create_controller,
+)
 from server.errors import ControllerError, InvalidGain
 from server.model import load_params
 from server.model.drive import force_limit, forces_to_volts
@@ -102,7 +113,7 @@ def test_gainspec_with_default_out_of_bounds_is_refused():
 
 # -- output limit and saturation -------------------------------------------------------------
 def test_output_is_limited_to_the_drive_range_and_saturation_reported():
-    """A huge demand is clipped to the drive's force range; the volts of the forces and the mask match forces_to_volts."""
+    """A huge demand is clipped to the drive's force range; its volts and mask match forces_to_volts."""
     law = _make(PDG)
     far = JointState(S0 + np.array([0.5, -0.5, 0.0]), np.zeros(3))
     out = law.step(0.0, DT, far, JointReference.hold(S0))

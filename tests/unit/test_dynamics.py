@@ -33,7 +33,7 @@ def test_standard_parameter_names_match_the_vector():
     """Φ has one named entry per standard parameter, with the robot file's values."""
     ine = PARAMS.inertia
     assert len(dyn.STANDARD_PARAMETER_NAMES) == len(set(dyn.STANDARD_PARAMETER_NAMES)) == PHI.size == 34
-    named = dict(zip(dyn.STANDARD_PARAMETER_NAMES, PHI))
+    named = dict(zip(dyn.STANDARD_PARAMETER_NAMES, PHI, strict=True))
     assert named["platform.m"] == ine.platform_mass
     assert named["platform.mz"] == pytest.approx(ine.platform_mass * ine.platform_com[2])
     assert named["platform.Ixx"] == pytest.approx(0.025 + 4.0 * 0.015 ** 2)
@@ -59,7 +59,7 @@ def test_payload_merges_into_the_platform():
 
 def test_regressor_times_phi_is_inverse_dynamics():
     """K(s, ṡ, s̈)·Φ equals the Newton–Euler inverse dynamics, friction included (eq. 12)."""
-    for s, sd, sdd in zip(S, SD, SDD):
+    for s, sd, sdd in zip(S, SD, SDD, strict=True):
         k = dyn.regressor(PARAMS, s, sd, sdd)
         assert k.shape == (3, 34)
         np.testing.assert_allclose(k @ PHI, MODEL.inverse_dynamics(s, sd, sdd), rtol=1e-11, atol=1e-10)
@@ -76,7 +76,7 @@ def test_regressor_batch_stacks_the_single_regressors():
 
 def test_direct_and_regressor_routes_agree():
     """M, C, G, friction, inverse and forward dynamics are the same by both routes (eqs. 13–18)."""
-    for s, sd, sdd in zip(S[:15], SD, SDD):
+    for s, sd, sdd in zip(S[:15], SD[:15], SDD[:15], strict=True):
         a, b = MODEL.terms(s, sd), MODEL_K.terms(s, sd)
         for x, y in ((a.M, b.M), (a.C, b.C), (a.G, b.G), (a.friction, b.friction), (a.coriolis, b.coriolis)):
             np.testing.assert_allclose(x, y, rtol=1e-10, atol=1e-11)
@@ -88,7 +88,7 @@ def test_direct_and_regressor_routes_agree():
 
 def test_terms_reassemble_inverse_dynamics():
     """M·s̈ + C·ṡ + G + friction equals the inverse dynamics, and C·ṡ equals coriolis()."""
-    for s, sd, sdd in zip(S, SD, SDD):
+    for s, sd, sdd in zip(S, SD, SDD, strict=True):
         t = MODEL.terms(s, sd)
         np.testing.assert_allclose(t.M @ sdd + t.C @ sd + t.G + t.friction,
                                    MODEL.inverse_dynamics(s, sd, sdd), rtol=1e-11, atol=1e-10)
@@ -111,7 +111,7 @@ def test_mass_matrix_is_symmetric_positive_definite():
 def test_mdot_minus_2c_is_skew_symmetric():
     """Ṁ − 2C is skew-symmetric (Christoffel C), Ṁ by 4th-order central differences along ṡ."""
     h = 1e-4
-    for s, sd in zip(S, SD):
+    for s, sd in zip(S, SD, strict=True):
         m = [MODEL.mass_matrix(s + k * h * sd) for k in (-2, -1, 1, 2)]
         mdot = (8.0 * (m[2] - m[1]) - (m[3] - m[0])) / (12.0 * h)
         n = mdot - 2.0 * MODEL.coriolis_matrix(s, sd)
@@ -131,8 +131,8 @@ def test_gravity_is_the_gradient_of_the_potential():
 def test_lagrange_equations_give_the_inverse_dynamics():
     """d/dt(∂T/∂ṡ) − ∂T/∂s + ∂V/∂s equals F (friction off), T = ½ṡᵀMṡ, by finite differences."""
     h = 1e-5
-    for s, sd, sdd in zip(S[:15], SD, SDD):
-        def momentum(t):
+    for s, sd, sdd in zip(S[:15], SD[:15], SDD[:15], strict=True):
+        def momentum(t, s=s, sd=sd, sdd=sdd):
             return MODEL.mass_matrix(s + sd * t + 0.5 * sdd * t * t) @ (sd + sdd * t)
         dp = (momentum(h) - momentum(-h)) / (2 * h)
         dts = [(MODEL.energy(s + h * e, sd).kinetic - MODEL.energy(s - h * e, sd).kinetic) / (2 * h)
@@ -150,7 +150,7 @@ def test_energy_balance_along_a_trajectory():
     s = s0 + amp * np.sin(np.outer(t, w))
     sd = amp * w * np.cos(np.outer(t, w))
     sdd = -amp * w ** 2 * np.sin(np.outer(t, w))
-    power = np.array([MODEL.inverse_dynamics(a, b, c, friction=False) @ b for a, b, c in zip(s, sd, sdd)])
+    power = np.array([MODEL.inverse_dynamics(a, b, c, friction=False) @ b for a, b, c in zip(s, sd, sdd, strict=True)])
     work = np.sum((power[1:] + power[:-1]) * 0.5 * np.diff(t))
     e0, e1 = MODEL.energy(s[0], sd[0]).total, MODEL.energy(s[-1], sd[-1]).total
     assert work == pytest.approx(e1 - e0, rel=1e-6, abs=1e-6)
@@ -175,7 +175,7 @@ def test_friction_is_viscous_plus_coulomb():
 
 def test_pose_argument_gives_the_same_answer():
     """Passing the FK solution gives the same forces as letting the model solve FK."""
-    for s, sd, sdd in zip(S[:5], SD, SDD):
+    for s, sd, sdd in zip(S[:5], SD[:5], SDD[:5], strict=True):
         fk = ROBOT.forward_kinematics(s)
         np.testing.assert_allclose(MODEL.inverse_dynamics(s, sd, sdd, pose=fk), MODEL.inverse_dynamics(s, sd, sdd),
                                    rtol=1e-10, atol=1e-10)
@@ -200,11 +200,11 @@ def test_base_parameter_count_and_combinations():
     assert sum(not n.startswith("drive") for n in BASE.names) == 19
     assert "rod1.m" not in BASE.names and "rod1.Izz" not in BASE.names
     assert BASE.descriptions[BASE.names.index("slider1.m")].startswith("slider1.m + rod1.m")
-    l = PARAMS.geometry.rod_length
+    rod = PARAMS.geometry.rod_length
     j = dyn.STANDARD_PARAMETER_NAMES.index("rod1.Izz")
     # A point mass at spherical joint 1 books to the platform as to the rod (m, m·l, m·l²).
-    assert BASE.transform[BASE.names.index("platform.m"), j] == pytest.approx(1 / l ** 2, rel=1e-9)
-    assert BASE.transform[BASE.names.index("rod1.mx"), j] == pytest.approx(-1 / l, rel=1e-9)
+    assert BASE.transform[BASE.names.index("platform.m"), j] == pytest.approx(1 / rod ** 2, rel=1e-9)
+    assert BASE.transform[BASE.names.index("rod1.mx"), j] == pytest.approx(-1 / rod, rel=1e-9)
     sv = BASE.singular_values
     assert sv[27] > 1e6 * sv[28]  # a clear numerical rank gap
 
@@ -220,7 +220,7 @@ def test_model_from_base_parameters_matches_the_nominal_model():
     """A model built from φ_b = T·Φ (regressor route) has the nominal M, C, G and forces."""
     model = dyn.DynamicModel.from_base(PARAMS, BASE, BASE.from_standard(PHI))
     assert model.route == "regressor"
-    for s, sd, sdd in zip(S[:10], SD, SDD):
+    for s, sd, sdd in zip(S[:10], SD[:10], SDD[:10], strict=True):
         a, b = model.terms(s, sd), MODEL.terms(s, sd)
         np.testing.assert_allclose(a.M, b.M, rtol=1e-9, atol=1e-10)
         np.testing.assert_allclose(a.C, b.C, rtol=1e-9, atol=1e-10)
@@ -241,7 +241,7 @@ def test_base_parameters_of_another_geometry_are_refused():
 def test_bad_inputs_raise_clear_errors():
     """Wrong shapes, non-finite values and unassemblable sliders raise named errors."""
     s = ROBOT.home.sliders
-    with pytest.raises(DynamicsError, match=r"sd must be 3 values \[m/s\]"):
+    with pytest.raises(DynamicsError, match=r"velocity must be 3 values \[m/s\]"):
         MODEL.inverse_dynamics(s, [0.0, 0.0], [0.0, 0.0, 0.0])
     with pytest.raises(DynamicsError, match="finite"):
         MODEL.inverse_dynamics(s, [math.nan, 0.0, 0.0], [0.0, 0.0, 0.0])

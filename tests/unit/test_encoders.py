@@ -48,7 +48,8 @@ def test_restart_clears_homing():
     assert not enc.homed and enc.offsets == (0.0, 0.0, 0.0)
 
 
-@given(st.lists(st.floats(0.0, 0.4), min_size=3, max_size=3), st.lists(st.integers(0, 2**32 - 1), min_size=3, max_size=3))
+@given(st.lists(st.floats(0.0, 0.4), min_size=3, max_size=3),
+       st.lists(st.integers(0, 2**32 - 1), min_size=3, max_size=3))
 def test_counts_from_positions_round_trips(positions, start):
     """The simulator's inverse chain read back by Encoders gives the positions to one count."""
     zero = (0.2, 0.2, 0.2)

@@ -18,7 +18,7 @@ def test_filtered_states_recover_derivatives_of_a_quantised_sine():
     s = 0.02 * np.sin(w * t)[:, None] * np.ones(3)
     q = np.round(s * 1e6) / 1e6
     f = 100 * np.cos(w * t)[:, None] * np.ones(3)
-    fs, fsd, fsdd, ff = filtered_states(t, q, f, cutoff=10.0)
+    _, fsd, fsdd, ff = filtered_states(t, q, f, cutoff=10.0)
     inner = slice(500, -500)
     assert np.abs(fsd[inner, 0] - 0.02 * w * np.cos(w * t[inner])).max() < 0.01 * 0.02 * w
     assert np.abs(fsdd[inner, 0] + 0.02 * w * w * np.sin(w * t[inner])).max() < 0.01 * 0.02 * w * w

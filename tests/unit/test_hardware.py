@@ -9,10 +9,10 @@ import tomllib
 import numpy as np
 import pytest
 
-from tests.hardware_fakes import SliderRig
 from server.errors import ConfigError, HardwareError
 from server.io import Lifecycle, Status
 from server.model.params import Hardware, default_robot_path, load_params, params_from_dict
+from tests.hardware_fakes import SliderRig
 
 
 @pytest.fixture()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from server.control.homing import HardStopHoming, HomingStatus
-from server.control.link import commands as C
+from server.control.link import commands
 from server.control.link.options import LoopOptions
 from server.control.runtime.loop import ControlLoop
 from server.control.safety.supervisor import SafetyState
@@ -36,7 +36,7 @@ def cycle(rig: SliderRig, homing: HardStopHoming, t: float) -> HomingStatus:
 def run(rig: SliderRig, homing: HardStopHoming, seconds: float) -> tuple[HomingStatus, list[float]]:
     """Periods until homing ends (or ``seconds`` pass), the rig moving after each.
 
-    Returns the final status and the speeds [m/s] at which sliders met their lower stop.
+    Returns the final status and the velocity [m/s] at which sliders met their lower stop.
     """
     impacts: list[float] = []
     t = 0.0
@@ -145,7 +145,7 @@ def test_hard_stop_homing_runs_through_the_loop_gate_on_the_sim_backend():
     hw = SimHardware(robot.params, seed=5, start=np.array(parked_sliders(robot.params)) + 0.01)
     loop = ControlLoop(robot, hw, LoopOptions(heartbeat_timeout=math.inf))
     loop.start()
-    assert loop.submit(C.Home(method="hard_stop")).accepted
+    assert loop.submit(commands.Home(method="hard_stop")).accepted
     law = loop.homing
     assert isinstance(law, HardStopHoming)
     seen = []

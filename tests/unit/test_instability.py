@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from server.control import PDG, JointReference
-from server.control import stability as S
+from server.control import PDG, JointReference, stability
 from server.control.runtime.runner import run_closed_loop
 from server.control.safety.instability import InstabilityDetector
 from server.control.safety.limits import LIMITS, LimitChecker, Limits
@@ -65,8 +64,8 @@ def test_kp_1e8_on_pdg_trips_instability_before_the_speed_and_stroke_limits():
 @pytest.mark.parametrize("period", [1e-3, 1e-2])
 def test_law_past_its_stability_bound_trips_before_the_soft_stroke(gain, period):
     """1.2x the margin-0 bound on the frictionless virtual robot: a growing oscillation, caught before the stroke."""
-    plant = S.joint_plant(PARAMS)
-    law = PDG(ROBOT.dynamics, PARAMS, {gain: 1.2 * S.largest_safe(PDG, gain, None, period, plant, margin=0.0)})
+    plant = stability.joint_plant(PARAMS)
+    law = PDG(ROBOT.dynamics, PARAMS, {gain: 1.2 * stability.largest_safe(PDG, gain, None, period, plant, margin=0.0)})
     hw = SimHardware(PARAMS, seed=2, force_noise=0.5, friction=False)
     ref = JointReference.hold(HOME + 2e-4)
     log = run_closed_loop(ROBOT, hw, law, lambda k, t: ref, int(0.4 / period), period=period, start=HOME,

@@ -20,7 +20,8 @@ def test_pose_code_function_agrees_with_check_pose():
     """The per-cycle pose check gives the same verdict as check_pose on random poses (seeded)."""
     code = pose_code_function(P)
     rng = np.random.default_rng(3)
-    for z, r, p in zip(rng.uniform(0.3, 0.6, 200), rng.uniform(-0.5, 0.5, 200), rng.uniform(-0.5, 0.5, 200)):
+    poses = zip(rng.uniform(0.3, 0.6, 200), rng.uniform(-0.5, 0.5, 200), rng.uniform(-0.5, 0.5, 200), strict=True)
+    for z, r, p in poses:
         assert (code(z, r, p) == 0) == check_pose(P, z, r, p).reachable
 
 

@@ -10,8 +10,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from server.errors import ConvergenceError, KinematicsError, SingularityError, UnreachableError
-from server.model import kinematics as kin
 from server.model import Robot, load_robot
+from server.model import kinematics as kin
 from server.model._kernels import COS, SIN
 from tests.conftest import random_poses
 
@@ -60,12 +60,12 @@ def test_rods_keep_length_and_joints_their_leg_plane(p):
     """Every rod is l long and every joint lies in its leg plane (t_i·P_i = 0) to 1e-12."""
     assume(_reachable(p))
     ik = ROBOT.inverse_kinematics(*p)
-    g, h, l = ROBOT.geometry.base_radius, ROBOT.geometry.platform_radius, ROBOT.geometry.rod_length
+    g, h, rod = ROBOT.geometry.base_radius, ROBOT.geometry.platform_radius, ROBOT.geometry.rod_length
     fk = ROBOT.forward_kinematics(ik.sliders)
     for sol_joints, s in ((ik.joints, ik.sliders), (fk.joints, fk.sliders)):
         for i in range(3):
             b = np.array([g * COS[i], g * SIN[i], s[i]])
-            assert abs(np.linalg.norm(sol_joints[i] - b) - l) < 1e-12
+            assert abs(np.linalg.norm(sol_joints[i] - b) - rod) < 1e-12
             assert abs(-SIN[i] * sol_joints[i, 0] + COS[i] * sol_joints[i, 1]) < 1e-12
         # The joints form the platform's triangle: sides l_m = h·√3 (paper eqs. 1-3).
         for i, j in ((0, 1), (0, 2), (1, 2)):
@@ -141,25 +141,25 @@ def test_accelerations_match_finite_differences():
         m = ROBOT.motion_from_task(*p, v, a)
         f = _path(p, v, a)
 
-        def full(t):
+        def full(t, f=f):
             ik = ROBOT.inverse_kinematics(*f(t))
             return np.concatenate([ik.sliders, ik.pose6, ik.rod_angles, ik.joints.ravel()])
 
         y0, yp, ym = full(0.0), full(h), full(-h)
         d1 = (yp - ym) / (2 * h)
         d2 = (yp - 2 * y0 + ym) / (h * h)
-        assert np.allclose(m.sliders_dot, d1[:3], atol=1e-8)
+        assert np.allclose(m.velocity, d1[:3], atol=1e-8)
         assert np.allclose(m.pose_dot, d1[3:9], atol=1e-8)
         assert np.allclose(m.rod_rates, d1[9:12], atol=1e-7)
         assert np.allclose(m.joint_velocities.ravel(), d1[12:], atol=1e-8)
-        assert np.allclose(m.sliders_ddot, d2[:3], atol=2e-5, rtol=1e-5)
+        assert np.allclose(m.acceleration, d2[:3], atol=2e-5, rtol=1e-5)
         assert np.allclose(m.pose_ddot, d2[3:9], atol=2e-5, rtol=1e-5)
         assert np.allclose(m.rod_accels, d2[9:12], atol=2e-4, rtol=1e-5)
         assert np.allclose(m.joint_accels.ravel(), d2[12:], atol=2e-5, rtol=1e-5)
         # The bias is what s̈ has at zero task acceleration.
         m0 = ROBOT.motion_from_task(*p, v, np.zeros(3))
-        assert np.allclose(m0.sliders_ddot, m.slider_bias, atol=1e-12)
-        assert np.allclose(m.sliders_ddot, m.inverse_jacobian @ a + m.slider_bias, atol=1e-12)
+        assert np.allclose(m0.acceleration, m.slider_bias, atol=1e-12)
+        assert np.allclose(m.acceleration, m.inverse_jacobian @ a + m.slider_bias, atol=1e-12)
 
 
 def test_angular_velocity_and_acceleration_match_rotation_derivative():
@@ -173,7 +173,7 @@ def test_angular_velocity_and_acceleration_match_rotation_derivative():
         m = ROBOT.motion_from_task(*p, v, a)
         f = _path(p, v, a)
 
-        def rot(t):
+        def rot(t, f=f):
             ik = ROBOT.inverse_kinematics(*f(t))
             return rotation(ik.pose6[3], ik.pose6[4], ik.pose6[5])
 
@@ -192,7 +192,7 @@ def test_motion_from_sliders_inverts_motion_from_task():
         v, a = rng.normal(0, [0.1, 0.5, 0.5]), rng.normal(0, [1, 5, 5])
         m = ROBOT.motion_from_task(*p, v, a)
         fk = ROBOT.forward_kinematics(ROBOT.inverse_kinematics(*p).sliders)
-        back = ROBOT.motion_from_sliders(fk, m.sliders_dot, m.sliders_ddot)
+        back = ROBOT.motion_from_sliders(fk, m.velocity, m.acceleration)
         assert np.allclose(back.pose_dot[[2, 3, 4]], v, atol=1e-9)
         assert np.allclose(back.pose_ddot[[2, 3, 4]], a, atol=1e-8)
         assert np.allclose(back.jacobian, ROBOT.jacobian(*p), atol=1e-12)
@@ -234,8 +234,9 @@ def test_fk_failures_are_errors_not_answers():
 
 def test_ik_refuses_unassemblable_and_non_finite_poses():
     """IK of a pose no rod can reach names the rod; NaN is refused."""
-    short = Robot(ROBOT.params.replace(geometry={"rod_length": 0.1}, inertia={"rod_com": 0.05}))  # offset g - h = 0.09 m: little room to tilt
-    with pytest.raises(UnreachableError, match="rod 1 .* cannot reach") as exc:
+    # offset g - h = 0.09 m: little room to tilt
+    short = Robot(ROBOT.params.replace(geometry={"rod_length": 0.1}, inertia={"rod_com": 0.05}))
+    with pytest.raises(UnreachableError, match=r"rod 1 .* cannot reach") as exc:
         short.inverse_kinematics(0.45, 0.0, 0.6)
     assert exc.value.reason == "assembly"
     assert not short.inverse_kinematics_batch([[0.45, 0.0, 0.6]]).assembled[0]
@@ -264,8 +265,8 @@ def test_joint_samples_match_single_motion():
     assert js.valid.all()
     for k in range(50):
         m = ROBOT.motion_from_task(*p[k], v[k], a[k])
-        assert np.allclose(js.sliders_dot[k], m.sliders_dot, atol=1e-14)
-        assert np.allclose(js.sliders_ddot[k], m.sliders_ddot, atol=1e-12)
+        assert np.allclose(js.velocity[k], m.velocity, atol=1e-14)
+        assert np.allclose(js.acceleration[k], m.acceleration, atol=1e-12)
         assert np.array_equal(js.sliders[k], ROBOT.inverse_kinematics(*p[k]).sliders)
     with pytest.raises(KinematicsError, match=r"shape \(N, 3\)"):
         kin.joint_samples(ROBOT.geometry, p, v[:3], a)

@@ -17,10 +17,10 @@ MID = np.array([0.19, 0.19, 0.19])
 ZERO = np.zeros(3)
 
 
-def check(checker=None, *, dt=0.001, sliders=MID, speeds=ZERO, volts=ZERO, step=0, saturated=None, **kw):
+def check(checker=None, *, dt=0.001, sliders=MID, velocity=ZERO, volts=ZERO, step=0, saturated=None, **kw):
     checker = checker or LimitChecker(LIM)
     flags = None if saturated is None else np.asarray(saturated, dtype=bool)
-    return checker.check(dt, np.asarray(sliders, float), np.asarray(speeds, float), np.asarray(volts, float), step,
+    return checker.check(dt, np.asarray(sliders, float), np.asarray(velocity, float), np.asarray(volts, float), step,
                          saturated=flags, **kw)
 
 
@@ -44,8 +44,8 @@ def test_clean_cycle_passes():
     ({"sliders": [0.19, 0.361, 0.19]}, "hard_stroke", 0.361, 0.36, 1, "estop"),
     ({"sliders": [0.019, 0.19, 0.19]}, "hard_stroke", 0.019, 0.02, 0, "estop"),
     ({"sliders": [0.19, 0.19, math.nan]}, "hard_stroke", math.nan, 0.02, 2, "estop"),
-    ({"speeds": [0.0, 0.0, -0.5]}, "slider_speed", -0.5, 2000 / 60 * 0.01, 2, "fault"),
-    ({"reference": MID + [0.0, 0.02, 0.0]}, "following_error", 0.02, 0.01, 1, "fault"),
+    ({"velocity": [0.0, 0.0, -0.5]}, "slider_speed", -0.5, 2000 / 60 * 0.01, 2, "fault"),
+    ({"reference": MID + np.array([0.0, 0.02, 0.0])}, "following_error", 0.02, 0.01, 1, "fault"),
 ])
 def test_each_limit_trips_with_its_reason(kwargs, limit, value, bound, axis, severity):
     """A value beyond one limit gives that limit, its value, unit, bound, slider and severity."""
@@ -100,7 +100,7 @@ def test_encoder_bound_grows_with_the_measured_period():
 def test_checks_that_do_not_apply_are_skipped():
     """Without homed positions no stroke check; without active output no output/speed check."""
     assert check(sliders=[0.5, 0.5, 0.5], positions_valid=False) is None
-    assert check(volts=[math.nan] * 3, speeds=[9.0] * 3, output_active=False) is None
+    assert check(volts=[math.nan] * 3, velocity=[9.0] * 3, output_active=False) is None
 
 
 def test_estop_on_overrides_severity():

@@ -66,7 +66,7 @@ def test_degree_and_rpm_spellings_convert(raw):
 def test_both_spellings_refused(raw):
     """Giving the SI key and its _deg twin at once is an error naming both."""
     raw["workspace"]["joint_cone"] = 0.5
-    with pytest.raises(ConfigError, match="joint_cone.*joint_cone_deg"):
+    with pytest.raises(ConfigError, match=r"joint_cone.*joint_cone_deg"):
         params_from_dict(raw)
 
 
@@ -169,7 +169,8 @@ def test_custom_file_loads(tmp_path: Path):
 
 
 @pytest.mark.parametrize(("section", "key", "value", "pattern"), [
-    ("safety", "estop_category", 2, r"'safety.estop_category' = 2 \[\] must be <= 1 \(IEC 60204-1 stop category 0 or 1\)"),
+    ("safety", "estop_category", 2,
+     r"'safety.estop_category' = 2 \[\] must be <= 1 \(IEC 60204-1 stop category 0 or 1\)"),
     ("safety", "fault_category", True, r"'safety.fault_category' must be an integer"),
     ("safety", "braking_deceleration", 0.0, r"'safety.braking_deceleration' = 0 \[m/s\^2\] must be > 0"),
     ("safety", "max_braking_time", 0.02,

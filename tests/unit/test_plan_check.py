@@ -39,7 +39,7 @@ def _quintic(period: float, goal=(0.01, 0.0, 0.0), duration: float = 0.5):
 
 @pytest.mark.parametrize("period", [0.001, 0.01])
 def test_planned_trajectories_always_pass(period):
-    """Quintic moves (seeded random, down to 1 mm in 50 ms), the multi-sine, the sweep sines and a 5 Hz sine pass at 1 and 10 ms."""
+    """Quintic moves (seeded, down to 1 mm in 50 ms), multi-sine, sweeps and a 5 Hz sine pass at 1 and 10 ms."""
     rng = np.random.default_rng(11)
     plans = [multisine(ROBOT, period), multisine(ROBOT, period, duration=5.0, fade=0.5),
              _quintic(period, (0.001, 0.0, 0.0), 0.05), _quintic(period, (0.03, 0.0, 0.0), 0.2),
@@ -53,7 +53,7 @@ def test_planned_trajectories_always_pass(period):
 
 
 def test_velocity_twice_its_positions_is_refused_naming_the_sample():
-    """Positions kept, velocity doubled: refused at the first sample where it shows, with time, slider, value and tolerance."""
+    """Positions kept, velocity doubled: refused at the first sample it shows, with time, slider, value, tolerance."""
     joint = _quintic(0.001)
     why = _check(dataclasses.replace(joint, velocity=joint.velocity * 2.0))
     assert why.startswith("trajectory velocity contradicts its position") and "slider 1" in why
@@ -82,7 +82,7 @@ def test_a_position_jump_is_refused_at_its_neighbour(period):
 
 
 def test_each_bound_is_named_with_value_and_bound():
-    """Non-finite, soft stroke, slider speed and slider acceleration each refuse naming sample, slider, value and bound."""
+    """Non-finite, soft stroke, slider speed and acceleration each refuse naming sample, slider, value and bound."""
     joint = _quintic(0.001)
     n = len(joint) // 2
     q = joint.position.copy()

@@ -19,7 +19,10 @@ from server.runs import COLUMNS, Recorder, RunMetadata, read_run
 
 def _log(n: int = 400, seed: int = 0) -> RunLog:
     rng = np.random.default_rng(seed)
-    v = lambda: rng.standard_normal((n, 3))
+
+    def v() -> np.ndarray:
+        return rng.standard_normal((n, 3))
+
     sat = rng.random((n, 3)) > 0.9
     return RunLog(np.arange(n) * 1e-3, v(), v(), v(), v(), v(), v(), v(), sat, rng.integers(0, 9, (n, 3)),
                   np.ones(n, dtype=np.int64), rng.random(n) * 50.0, "PD+G", 1e-3,

@@ -173,7 +173,7 @@ def test_resume_refuses_another_loop_or_a_closed_run(state, tmp_path):
     rec.poll()
     other = SharedState.create(f"t_{uuid.uuid4().hex[:8]}", capacity=64)
     try:
-        with pytest.raises(RunFileError, match="recorded from loop .* samples after index 9 are gone"):
+        with pytest.raises(RunFileError, match=r"recorded from loop .* samples after index 9 are gone"):
             recover(other, path)
     finally:
         other.close()
@@ -196,7 +196,7 @@ def test_existing_run_is_not_overwritten(state, tmp_path):
 
 
 def test_unwritable_directory_raises_at_the_end_of_the_block_and_loses_nothing(state, tmp_path):
-    """Writes failing to the end: RunFileError at the block's end naming path, OS error and counts; closed later, all there."""
+    """Failing writes: RunFileError at the block's end naming path, OS error and counts; closed later, all there."""
     path = tmp_path / "blocked.parquet"
     blocked = _Blocked(path)
     with (pytest.raises(RunFileError) as err,

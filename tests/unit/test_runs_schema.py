@@ -47,7 +47,7 @@ def test_records_round_trip_through_a_table():
     table = table_from_records(rec, arrow_schema(RunMetadata()))
     assert table.schema.field("pose_2").metadata[b"unit"] == b"rad"
     assert np.array_equal(records_from_table(table), rec)
-    with pytest.raises(RunFileError, match="lacks the run column.*sliders_2"):
+    with pytest.raises(RunFileError, match=r"lacks the run column.*sliders_2"):
         records_from_table(table.drop_columns(["sliders_2"]), source="x.parquet")
 
 

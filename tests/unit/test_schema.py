@@ -10,8 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from server.control.link import commands as C
-from server.control.link import schema
+from server.control.link import commands, schema
 from server.control.link.options import LoopOptions
 from server.control.link.sample import Sample
 from server.control.link.shm import RECORD_DTYPE
@@ -38,13 +37,15 @@ def test_command_schema_is_a_union_discriminated_by_kind():
     """One variant per console command, tagged by its kind; RunTrajectory is not a console command."""
     s = schema.schemas()["command"]
     assert set(s["discriminator"]["mapping"]) == {c.kind for c in schema.CONSOLE_COMMANDS}
-    assert C.RunTrajectory not in schema.CONSOLE_COMMANDS and len(schema.CONSOLE_COMMANDS) == len(C.COMMANDS) - 1
+    assert commands.RunTrajectory not in schema.CONSOLE_COMMANDS
+    assert len(schema.CONSOLE_COMMANDS) == len(commands.COMMANDS) - 1
 
 
-@pytest.mark.parametrize("command", [C.Jog(rates=(0.01, 0.0, -0.02), id=3), C.SetGains.of({"kp": 2000.0}),
-                                     C.Home(method="known_pose", confirmed=True, sliders=(0.02, 0.02, 0.02)),
-                                     C.SelectController(name="pid"), C.InjectFault(fault="read"), C.Park(),
-                                     C.Heartbeat(t=1.5), C.EStop(cause="console")], ids=lambda c: c.kind)
+@pytest.mark.parametrize("command", [
+    commands.Jog(rates=(0.01, 0.0, -0.02), id=3), commands.SetGains.of({"kp": 2000.0}),
+    commands.Home(method="known_pose", confirmed=True, sliders=(0.02, 0.02, 0.02)),
+    commands.SelectController(name="pid"), commands.InjectFault(fault="read"), commands.Park(),
+    commands.Heartbeat(t=1.5), commands.EStop(cause="console")], ids=lambda c: c.kind)
 def test_console_json_parses_into_the_same_command(command):
     """A command written as the console's JSON (kind + fields) parses back into an equal dataclass."""
     import dataclasses
@@ -73,12 +74,13 @@ def test_bad_console_json_is_refused_with_the_field_named(text, pattern):
         schema.parse_command(text)
 
 
-@pytest.mark.parametrize("text", ['{"kind": "estop"}', '{"kind": "estop", "cause": ""}', '{"kind": "estop", "cause": null}',
-                                  '{"kind": "estop", "cause": 5, "id": 1e400}', '{"kind": "estop", "extra": [1]}'])
+@pytest.mark.parametrize("text", ['{"kind": "estop"}', '{"kind": "estop", "cause": ""}',
+                                  '{"kind": "estop", "cause": null}', '{"kind": "estop", "cause": 5, "id": 1e400}',
+                                  '{"kind": "estop", "extra": [1]}'])
 def test_an_estop_from_the_console_is_never_refused(text):
     """An e-stop parses whatever its other fields hold (cause coerced to text)."""
     stop = schema.parse_command(text)
-    assert isinstance(stop, C.EStop) and stop.cause
+    assert isinstance(stop, commands.EStop) and stop.cause
 
 
 def test_status_and_sample_validate_against_their_schema():
@@ -90,9 +92,9 @@ def test_status_and_sample_validate_against_their_schema():
     status = loop.status()
     assert schema.STATUS_ADAPTER.validate_json(status.to_json()) == status
     assert json.loads(schema.STATUS_ADAPTER.dump_json(status)) == json.loads(status.to_json())
-    reply = json.loads(schema.reply_json(loop.submit(C.StatusQuery(id=4))))
+    reply = json.loads(schema.reply_json(loop.submit(commands.StatusQuery(id=4))))
     assert schema.REPLY_ADAPTER.validate_python(reply).status.controller == status.controller
-    assert schema.REPLY_ADAPTER.validate_json(schema.reply_json(C.Reject(1, "jog", "no"))).reason == "no"
+    assert schema.REPLY_ADAPTER.validate_json(schema.reply_json(commands.Reject(1, "jog", "no"))).reason == "no"
     rec = np.zeros(1, RECORD_DTYPE)[0]
     rec["state"], rec["flags"] = 2, 0b10
     sample = Sample.from_record(rec)

@@ -23,11 +23,11 @@ HOLD = np.asarray(ROBOT.dynamics.gravity(ROBOT.home.sliders)) / KF  # volts that
 
 def _closure_errors(state) -> tuple[float, float]:
     """(max |rod length − l|, max |joint distance − √3·h|) of a true state [m]."""
-    g, h, l = PARAMS.geometry.base_radius, PARAMS.geometry.platform_radius, PARAMS.geometry.rod_length
+    g, h, rod = PARAMS.geometry.base_radius, PARAMS.geometry.platform_radius, PARAMS.geometry.rod_length
     joints = np.asarray(state.pose.joints)
     rails = np.column_stack([g * np.cos(np.radians([0, 120, 240])), g * np.sin(np.radians([0, 120, 240])),
                              state.sliders])
-    rods = np.abs(np.linalg.norm(joints - rails, axis=1) - l).max()
+    rods = np.abs(np.linalg.norm(joints - rails, axis=1) - rod).max()
     d = [np.linalg.norm(joints[i] - joints[j]) for i, j in ((0, 1), (0, 2), (1, 2))]
     return float(rods), float(np.abs(np.array(d) - math.sqrt(3) * h).max())
 
@@ -95,7 +95,7 @@ def test_drive_work_equals_the_energy_change():
     state = sim.true_state
     for k in range(1500):
         ref = s_home + 0.01 * np.sin(2 * np.pi * np.array([1.0, 1.7, 2.3]) * k * DT)
-        pd = (3000.0 * (ref - state.sliders) - 100.0 * state.sliders_dot) / KF  # keeps it in the workspace
+        pd = (3000.0 * (ref - state.sliders) - 100.0 * state.velocity) / KF  # keeps it in the workspace
         sim.step(HOLD + pd + 0.002 * rng.normal(size=3), DT)
         state = sim.true_state
         work += float(state.forces @ (state.sliders - s_prev))
@@ -131,15 +131,15 @@ def test_stiction_holds_below_and_releases_above_static_friction():
     push = below.copy()
     push[0] = HOLD[0] + 1.5 * DRIVE.coulomb_friction / KF
     transitions, last = 0, True
-    speeds = []
+    velocity_history = []
     for _ in range(300):
         sim.step(push, DT)
         st = sim.true_state
         transitions += st.stuck[0] != last
         last = st.stuck[0]
-        speeds.append(st.sliders_dot[0])
+        velocity_history.append(st.velocity[0])
     assert transitions == 1 and not last
-    assert min(speeds) >= 0.0 and speeds[-1] > 0.0
+    assert min(velocity_history) >= 0.0 and velocity_history[-1] > 0.0
 
 
 def test_unpowered_robot_slides_down_and_stops_on_the_lower_stops():
@@ -149,7 +149,7 @@ def test_unpowered_robot_slides_down_and_stops_on_the_lower_stops():
         sim.step(np.zeros(3), DT)
     state = sim.true_state
     assert np.all(state.sliders < PARAMS.geometry.stroke[0] + 1e-3)
-    assert np.abs(state.sliders_dot).max() < 1e-6
+    assert np.abs(state.velocity).max() < 1e-6
 
 
 def test_encoders_count_from_a_power_up_offset_and_wrap():
@@ -219,7 +219,7 @@ def test_reset_to_a_pose_and_true_state():
     ik = ROBOT.inverse_kinematics(0.47, 0.1, -0.05)
     np.testing.assert_allclose(state.sliders, ik.sliders, rtol=0, atol=1e-15)
     assert state.pose.heave == pytest.approx(0.47, abs=1e-12)
-    assert state.time == 0.0 and not state.sliders_dot.any()
+    assert state.time == 0.0 and not state.velocity.any()
 
 
 def test_bad_options_and_commands_are_refused():
@@ -261,7 +261,7 @@ def test_every_command_layout_gives_the_same_run():
         np.testing.assert_array_equal(sim.read_encoders(), ref.read_encoders())
     f32 = VirtualRobot(PARAMS, encoder_offsets=(0, 0, 0))
     f32.step(volts.astype(np.float32), DT)  # converted, not reinterpreted
-    assert np.all(np.isfinite(f32.true_state.sliders_dot)) and np.abs(f32.true_state.sliders_dot).max() < 1.0
+    assert np.all(np.isfinite(f32.true_state.velocity)) and np.abs(f32.true_state.velocity).max() < 1.0
     z, ref0 = VirtualRobot(PARAMS), VirtualRobot(PARAMS)
     z.step(np.zeros(3, dtype=np.int64), np.float64(DT))  # integer volts, numpy-scalar period
     ref0.step(np.zeros(3), DT)
@@ -297,7 +297,7 @@ def test_sim_benchmark_reports_every_figure():
 def test_engaged_brakes_hold_the_unpowered_platform_and_release_lets_it_fall(friction):
     """Brakes (200 N) hold a falling platform within a few mm and then still; released, it falls to its stops."""
     sim = VirtualRobot(PARAMS, friction=friction)
-    sim.reset(sliders_dot=(-0.1, -0.1, -0.1))  # moving down when the brakes grip
+    sim.reset(velocity=(-0.1, -0.1, -0.1))  # moving down when the brakes grip
     sim.set_brakes(True, 200.0)
     for _ in range(200):
         sim.step(np.zeros(3), DT)

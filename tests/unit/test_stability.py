@@ -14,8 +14,8 @@ from server.control import (
     JointReference,
     SlotineLi,
     create_controller,
+    stability,
 )
-from server.control import stability as S
 from server.control.inverse_dynamics import InverseDynamicsIntegral
 from server.control.runtime.runner import run_closed_loop
 from server.errors import ControllerError, InvalidGain
@@ -27,14 +27,14 @@ ROBOT = load_robot()
 PARAMS = ROBOT.params
 MODEL = ROBOT.dynamics
 HOME = np.array(ROBOT.home.sliders)
-PLANT = S.joint_plant(PARAMS)
+PLANT = stability.joint_plant(PARAMS)
 PERIODS = (1e-3, 1e-2)
 
 
-def _home_plant(viscous: float) -> S.JointPlant:
+def _home_plant(viscous: float) -> stability.JointPlant:
     """The masses of M at the home pose only (where the simulations below run)."""
     eig = np.linalg.eigvalsh(MODEL.mass_matrix(HOME))
-    return S.JointPlant((float(eig[0]), float(eig[-1])), viscous, 1)
+    return stability.JointPlant((float(eig[0]), float(eig[-1])), viscous, 1)
 
 
 def _simulate(cls, gains, period: float) -> tuple[float, float, float]:
@@ -55,7 +55,7 @@ def test_mass_range_covers_the_home_pose_and_is_cached():
     eig = np.linalg.eigvalsh(MODEL.mass_matrix(HOME))
     lo, hi = PLANT.mass_range
     assert lo <= eig[0] and eig[-1] <= hi and PLANT.poses > 50
-    assert S.joint_plant(PARAMS) is PLANT and PLANT.viscous == pytest.approx(PARAMS.drive.viscous_friction)
+    assert stability.joint_plant(PARAMS) is PLANT and PLANT.viscous == pytest.approx(PARAMS.drive.viscous_friction)
 
 
 @pytest.mark.parametrize("period", PERIODS)
@@ -63,9 +63,9 @@ def test_defaults_and_tuned_gains_of_every_law_are_stable(period):
     """Every law's defaults and the experiments' tuned gains pass at 1 ms and 10 ms."""
     bw = bandwidth(ROBOT, MODEL, period)
     for cls in BUILTIN_CONTROLLERS:
-        assert S.stable(cls, None, period, PLANT).stable, cls.name
+        assert stability.stable(cls, None, period, PLANT).stable, cls.name
         choice = choose_gains(cls.name, bw)
-        assert S.stable(cls, choice.gains, period, PLANT).stable, cls.name
+        assert stability.stable(cls, choice.gains, period, PLANT).stable, cls.name
         create_controller(cls.name, MODEL, PARAMS, choice.gains, period=period,
                           friction_compensation=choice.friction_compensation)
 
@@ -75,7 +75,7 @@ def test_defaults_and_tuned_gains_of_every_law_are_stable(period):
 @pytest.mark.parametrize("period", PERIODS)
 def test_bound_separates_settling_from_diverging_on_the_virtual_robot(cls, gain, period):
     """Through the real ControlCycle on SimHardware: 0.9x the computed bound (margin 0) settles, 1.2x diverges."""
-    bound = S.largest_safe(cls, gain, None, period, _home_plant(0.0), margin=0.0)
+    bound = stability.largest_safe(cls, gain, None, period, _home_plant(0.0), margin=0.0)
     start, end, saturated = _simulate(cls, {gain: 0.9 * bound}, period)
     assert end < 0.85 * start and saturated == 0.0  # decaying (a large kd leaves one slow, overdamped mode)
     start, end, saturated = _simulate(cls, {gain: 1.2 * bound}, period)
@@ -85,28 +85,28 @@ def test_bound_separates_settling_from_diverging_on_the_virtual_robot(cls, gain,
 def test_largest_safe_lies_on_the_boundary():
     """At the returned value the loop is stable with margin; 1 % above it is not."""
     for cls, gain in ((PDG, "kp"), (PDG, "kd"), (PID, "ki"), (SlotineLi, "lambda")):
-        bound = S.largest_safe(cls, gain, None, 1e-3, PLANT)
-        assert S.stable(cls, {gain: bound}, 1e-3, PLANT).stable
-        assert not S.stable(cls, {gain: bound * 1.01}, 1e-3, PLANT).stable
+        bound = stability.largest_safe(cls, gain, None, 1e-3, PLANT)
+        assert stability.stable(cls, {gain: bound}, 1e-3, PLANT).stable
+        assert not stability.stable(cls, {gain: bound * 1.01}, 1e-3, PLANT).stable
 
 
 def test_a_gain_that_cannot_destabilise_returns_its_declared_bound():
     """i_limit does not enter the linear loop: its bound is the declared upper bound."""
-    assert S.largest_safe(PID, "i_limit", None, 1e-3, PLANT) == PID.gain_specs[3].upper
+    assert stability.largest_safe(PID, "i_limit", None, 1e-3, PLANT) == PID.gain_specs[3].upper
 
 
 def test_margin_and_compute_delay_lower_the_bound():
     """A wider margin or a compute delay gives a smaller largest stable kp."""
-    free = S.largest_safe(PDG, "kp", None, 1e-3, PLANT, margin=0.0)
-    assert S.largest_safe(PDG, "kp", None, 1e-3, PLANT) < free
-    assert S.largest_safe(PDG, "kp", None, 1e-3, PLANT, margin=0.0, delay=1e-4) < free
+    free = stability.largest_safe(PDG, "kp", None, 1e-3, PLANT, margin=0.0)
+    assert stability.largest_safe(PDG, "kp", None, 1e-3, PLANT) < free
+    assert stability.largest_safe(PDG, "kp", None, 1e-3, PLANT, margin=0.0, delay=1e-4) < free
 
 
 @pytest.mark.parametrize("gains, name, unit", [({"kp": 1e8}, "kp", r"N/m"), ({"kd": 1e6}, "kd", r"N\*s/m")])
 def test_kp_1e8_and_kd_1e6_on_pdg_are_refused_with_the_largest_safe_value(gains, name, unit):
     """The reproduced defect: refused naming gain, unit, joint and the largest stable value at the period."""
     law = create_controller("pd-g", MODEL, PARAMS)
-    bound = S.largest_safe(PDG, name, gains, 1e-3, PLANT)
+    bound = stability.largest_safe(PDG, name, gains, 1e-3, PLANT)
     match = (rf"PD\+G gain '{name}' \[{unit}\] = .* at joint 1 makes the sampled closed loop unstable .*"
              rf"largest stable value {re.escape(f'{bound:.4g}')} at period 0.001 s")
     with pytest.raises(InvalidGain, match=match):
@@ -144,10 +144,10 @@ def test_law_without_a_stability_model_is_not_bounded():
     class Spring(PDG):
         name = "spring-test"
 
-    assert S.supported(PDG) and not S.supported(Spring)
+    assert stability.supported(PDG) and not stability.supported(Spring)
     with pytest.raises(ControllerError, match="no stability model"):
-        S.stable(Spring, None, 1e-3, PLANT)
-    assert S.guard(Spring, PARAMS) is None
+        stability.stable(Spring, None, 1e-3, PLANT)
+    assert stability.guard(Spring, PARAMS) is None
 
 
 def test_cli_lists_the_largest_stable_value_of_every_gain(capsys):
@@ -159,7 +159,7 @@ def test_cli_lists_the_largest_stable_value_of_every_gain(capsys):
     assert main(["controllers", "--json", "--period", "0.01"]) == 0
     rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)["controllers"]}
     kp = next(g for g in rows["pd-g"]["gains"] if g["name"] == "kp")
-    assert kp["stable_upper"] == pytest.approx(S.largest_safe(PDG, "kp", None, 0.01, PLANT))
+    assert kp["stable_upper"] == pytest.approx(stability.largest_safe(PDG, "kp", None, 0.01, PLANT))
     assert rows["pd-g"]["stability"]["period"] == 0.01 and rows["pd-g"]["stability"]["defaults_stable"]
     assert main(["controllers"]) == 0
     assert "stable <= 8.917e+05" in capsys.readouterr().out  # PD+G's kp at the robot's 1 ms

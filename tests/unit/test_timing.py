@@ -27,7 +27,7 @@ def test_timer_keeps_absolute_deadlines(monkeypatch):
     monkeypatch.setattr("server.control.runtime.timing.time.sleep", lambda s: setattr(clock, "t", clock.t + s))
     timer = PeriodicTimer(1e-3, spin=2e-4, clock=clock)
     t0 = timer.start()
-    for k in range(1, 101):
+    for _ in range(100):
         clock.t += 3e-4  # the cycle's work
         w = timer.wait()
         assert 0.0 <= w.lateness < 1e-6 and not w.overrun
@@ -74,7 +74,7 @@ def test_histogram_blocks_give_the_flat_histograms_answers():
         h.add(float(v))
     for q in np.linspace(0.01, 100.0, 397):
         assert h.percentile(q) == percentile_of(h.counts, q), q
-    for x in list(range(0, 1002, 7)) + [126, 127, 128, 255, 256, 999, 1000]:
+    for x in [*range(0, 1002, 7), 126, 127, 128, 255, 256, 999, 1000]:
         assert h.count_above(x) == int(h.counts[min(x + 1, 1001):].sum()), x
     assert h.blocks.sum() == h.counts.sum() == h.total
 

@@ -9,8 +9,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from server.control.trajectories import (Hold, MultiSine, PointToPoint, SegmentSequence, Sine, SineComponent,
-                                         TrajectorySampler, blend, minimum_duration, plan)
+from server.control.trajectories import (
+    Hold,
+    MultiSine,
+    PointToPoint,
+    SegmentSequence,
+    Sine,
+    SineComponent,
+    TrajectorySampler,
+    blend,
+    minimum_duration,
+    plan,
+)
 from server.control.trajectories.profiles import PEAK_ACCELERATION, PEAK_VELOCITY
 from server.errors import TrajectoryError
 from server.model import kinematics as kin
@@ -99,7 +109,7 @@ def test_unfaded_sine_is_the_closed_form(amp, freq, phase, t):
     """A single sine equals c + A·sin(2πft + φ) with its exact derivatives."""
     s = Sine(HOME, "pitch", amp, freq, 2.0, phase=phase).sample(t)
     w = 2 * math.pi * freq
-    np.testing.assert_allclose(s.pose, HOME + [0, 0, amp * math.sin(w * t + phase)], atol=1e-14)
+    np.testing.assert_allclose(s.pose, HOME + np.array([0, 0, amp * math.sin(w * t + phase)]), atol=1e-14)
     np.testing.assert_allclose(s.rate, [0, 0, amp * w * math.cos(w * t + phase)], atol=1e-12)
     np.testing.assert_allclose(s.accel, [0, 0, -amp * w * w * math.sin(w * t + phase)], atol=1e-10)
 
@@ -114,7 +124,8 @@ def test_trajectory_rests_outside_its_time_span():
 
 def test_sequence_refuses_a_position_jump():
     """Segments that do not join raise TrajectoryError naming both poses."""
-    with pytest.raises(TrajectoryError, match=r"segment 2 \(Hold\) starts at .* but segment 1 \(PointToPoint\) ends at"):
+    with pytest.raises(TrajectoryError,
+                       match=r"segment 2 \(Hold\) starts at .* but segment 1 \(PointToPoint\) ends at"):
         SegmentSequence([PointToPoint(HOME, TILT, 1.0), Hold(HOME, 1.0)])
     seq = PointToPoint(HOME, TILT, 1.0).then(Hold(TILT, 0.5), PointToPoint(TILT, HOME, 1.0))
     assert seq.duration == 2.5 and len(seq.segments) == 3
@@ -129,8 +140,8 @@ def test_planned_joint_reference_is_exact_kinematics():
         ik = ROBOT.inverse_kinematics(*ref.task.pose[k])
         m = kin.motion_from_task(ROBOT.geometry, ik.pose6, ik.sliders, ref.task.rate[k], ref.task.accel[k])
         np.testing.assert_allclose(ref.position[k], ik.sliders, atol=1e-14)
-        np.testing.assert_allclose(ref.velocity[k], m.sliders_dot, atol=1e-12)
-        np.testing.assert_allclose(ref.acceleration[k], m.sliders_ddot, atol=1e-10)
+        np.testing.assert_allclose(ref.velocity[k], m.velocity, atol=1e-12)
+        np.testing.assert_allclose(ref.acceleration[k], m.acceleration, atol=1e-10)
     h = 1e-6
     t = np.array([0.1, 0.3, 0.45, 0.8, 1.0])
     a, b = traj.evaluate(t - h), traj.evaluate(t + h)
@@ -138,7 +149,7 @@ def test_planned_joint_reference_is_exact_kinematics():
     jb = kin.joint_samples(ROBOT.geometry, b.pose, b.rate, b.accel)
     k = np.round(t / 1e-3).astype(int)
     np.testing.assert_allclose(ref.velocity[k], (jb.sliders - ja.sliders) / (2 * h), atol=1e-7)
-    np.testing.assert_allclose(ref.acceleration[k], (jb.sliders_dot - ja.sliders_dot) / (2 * h), atol=1e-4)
+    np.testing.assert_allclose(ref.acceleration[k], (jb.velocity - ja.velocity) / (2 * h), atol=1e-4)
 
 
 def test_unreachable_trajectory_names_first_time_pose_and_limit():

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from server.control.link import commands as C
+from server.control.link import commands
 from server.control.link.wire import (
     COMMAND_CODEC,
     HEADER,
@@ -27,16 +27,17 @@ from server.errors import CommandError, WireError
 SETTINGS = settings(derandomize=True, max_examples=300, deadline=None)
 
 EXAMPLES = [
-    C.SelectController(name="paden-panja", id=1),
-    C.SetGains.of({"kp": 4000.0, "kd": (10.0, 20.0, 30.0)}, id=2),
-    C.RunTrajectory(plan="prs3_plan_0123456789abcdef", description="sine", id=3),
-    C.RunTrajectory(goal=SliderGoal((0.1, 0.2, 0.3), 0.5, 0.1, 0.5), description="slider move", id=4),
-    C.Jog(rates=(0.01, 0.0, -0.02), id=5),
-    C.Home(id=6),
-    C.Home(method="known_pose", confirmed=True, sliders=(0.02, 0.02, 0.02), id=7),
-    C.Park(id=8), C.Enable(id=9), C.Disable(id=10), C.Stop(id=11), C.EStop(cause="operator", id=12),
-    C.Reset(id=13), C.Heartbeat(t=12.5, id=14), C.StatusQuery(id=15),
-    C.InjectFault(fault="encoder_jump", counts=-300, channel=2, id=16),
+    commands.SelectController(name="paden-panja", id=1),
+    commands.SetGains.of({"kp": 4000.0, "kd": (10.0, 20.0, 30.0)}, id=2),
+    commands.RunTrajectory(plan="prs3_plan_0123456789abcdef", description="sine", id=3),
+    commands.RunTrajectory(goal=SliderGoal((0.1, 0.2, 0.3), 0.5, 0.1, 0.5), description="slider move", id=4),
+    commands.Jog(rates=(0.01, 0.0, -0.02), id=5),
+    commands.Home(id=6),
+    commands.Home(method="known_pose", confirmed=True, sliders=(0.02, 0.02, 0.02), id=7),
+    commands.Park(id=8), commands.Enable(id=9), commands.Disable(id=10), commands.Stop(id=11),
+    commands.EStop(cause="operator", id=12),
+    commands.Reset(id=13), commands.Heartbeat(t=12.5, id=14), commands.StatusQuery(id=15),
+    commands.InjectFault(fault="encoder_jump", counts=-300, channel=2, id=16),
 ]
 FRAMES = [COMMAND_CODEC.encode(c) for c in EXAMPLES]
 
@@ -48,7 +49,7 @@ def payload(frame: bytes) -> bytes:
 
 def test_examples_cover_every_command():
     """The round-trip examples include every command class the socket carries."""
-    assert {type(c) for c in EXAMPLES} == set(C.COMMANDS.values()) == set(COMMAND_CODEC.classes)
+    assert {type(c) for c in EXAMPLES} == set(commands.COMMANDS.values()) == set(COMMAND_CODEC.classes)
 
 
 @pytest.mark.parametrize("command", EXAMPLES, ids=lambda c: type(c).__name__)
@@ -64,17 +65,18 @@ def test_every_command_round_trips(command):
        st.floats(-1e300, 1e300))
 def test_numbers_round_trip_exactly(rates, ident, t):
     """Any float a command accepts and any 64-bit id cross the wire bit for bit."""
-    jog = C.Jog(rates=tuple(rates), id=ident)
-    beat = C.Heartbeat(t=t, id=ident)
+    jog = commands.Jog(rates=tuple(rates), id=ident)
+    beat = commands.Heartbeat(t=t, id=ident)
     assert COMMAND_CODEC.decode(payload(COMMAND_CODEC.encode(jog))) == jog
     assert COMMAND_CODEC.decode(payload(COMMAND_CODEC.encode(beat))) == beat
 
 
 def test_replies_round_trip_and_reasons_are_cut_with_a_marker():
     """Ack and Reject round trip; a long reason arrives cut to MAX_REASON bytes and says so."""
-    for reply in (C.Ack(3, "enable"), C.Ack(4, "controller", "switched bumplessly"), C.Reject(5, "jog", "state idle")):
+    for reply in (commands.Ack(3, "enable"), commands.Ack(4, "controller", "switched bumplessly"),
+                  commands.Reject(5, "jog", "state idle")):
         assert REPLY_CODEC.decode(payload(REPLY_CODEC.encode(reply))) == reply
-    long = REPLY_CODEC.decode(payload(REPLY_CODEC.encode(C.Reject(6, "gains", "é" * 1500))))
+    long = REPLY_CODEC.decode(payload(REPLY_CODEC.encode(commands.Reject(6, "gains", "é" * 1500))))
     assert len(long.reason.encode()) <= MAX_REASON and "cut to" in long.reason and long.reason.startswith("é")
 
 
@@ -104,7 +106,7 @@ def test_truncated_or_garbled_frames_never_raise_anything_else(frame, data):
         decoded = COMMAND_CODEC.decode(bytes(garbled))
     except WireError:
         return
-    assert isinstance(decoded, C.Command)
+    assert isinstance(decoded, commands.Command)
 
 
 @SETTINGS
@@ -121,50 +123,50 @@ def test_frame_lengths_outside_the_cap_are_refused(n):
 
 def test_a_pickle_is_not_a_frame():
     """A pickled command (the old protocol) decodes to no command: WireError."""
-    blob = pickle.dumps(C.Enable(id=1))
+    blob = pickle.dumps(commands.Enable(id=1))
     with pytest.raises(WireError):
         COMMAND_CODEC.decode(blob[4:])
 
 
 def test_decoding_runs_the_constructor_and_keeps_the_id():
     """A frame with a NaN jog rate is rejected by Jog's own validation; the error carries id and kind."""
-    body = struct.pack("<Hq3d", COMMAND_CODEC.code(C.Jog), 77, math.nan, 0.0, 0.0)
-    with pytest.raises(WireError, match="jog.rates") as err:
+    body = struct.pack("<Hq3d", COMMAND_CODEC.code(commands.Jog), 77, math.nan, 0.0, 0.0)
+    with pytest.raises(WireError, match=r"jog\.rates") as err:
         COMMAND_CODEC.decode(body)
     assert (err.value.id, err.value.kind) == (77, "jog")
 
 
 def test_literals_strings_and_flags_are_checked_while_decoding():
     """A bad Literal, invalid UTF-8, a bool byte of 2 and trailing bytes each name their problem."""
-    code = COMMAND_CODEC.code(C.Home)
+    code = COMMAND_CODEC.code(commands.Home)
 
     def home(method: bytes, tail: bytes) -> bytes:
         return struct.pack("<HqH", code, 9, len(method)) + method + tail
 
-    with pytest.raises(WireError, match="home.method must be one of"):
+    with pytest.raises(WireError, match=r"home\.method must be one of"):
         COMMAND_CODEC.decode(home(b"teleport", b"\x00\x00"))
     with pytest.raises(WireError, match="not valid UTF-8"):
         COMMAND_CODEC.decode(home(b"\xff\xfe", b"\x00\x00"))
-    with pytest.raises(WireError, match="home.confirmed must be 0 or 1"):
+    with pytest.raises(WireError, match=r"home\.confirmed must be 0 or 1"):
         COMMAND_CODEC.decode(home(b"hard_stop", b"\x00\x02"))
     with pytest.raises(WireError, match="trailing"):
         COMMAND_CODEC.decode(home(b"hard_stop", b"\x00\x00\x00"))
-    many = struct.pack("<HqB", COMMAND_CODEC.code(C.SetGains), 1, 200)
+    many = struct.pack("<HqB", COMMAND_CODEC.code(commands.SetGains), 1, 200)
     with pytest.raises(WireError, match="cap of 16"):
         COMMAND_CODEC.decode(many)
 
 
 def test_unknown_kind_codes_are_refused():
     """A kind code of no command (or a reply's code sent as a command) is a WireError."""
-    reply_code = REPLY_CODEC.code(C.Ack)
+    reply_code = REPLY_CODEC.code(commands.Ack)
     with pytest.raises(WireError, match="unknown kind code"):
         COMMAND_CODEC.decode(struct.pack("<Hq", reply_code, 1) + b"\x00\x00")
 
 
 def test_in_process_trajectory_objects_cannot_cross_the_socket():
     """A RunTrajectory carrying a Python object is refused on encoding with the way to send a plan."""
-    with pytest.raises(WireError, match="not planned.*LoopClient.run_trajectory"):
-        COMMAND_CODEC.encode(C.RunTrajectory(trajectory=SliderGoal((0.1, 0.1, 0.1))))
+    with pytest.raises(WireError, match=r"not planned.*LoopClient\.run_trajectory"):
+        COMMAND_CODEC.encode(commands.RunTrajectory(trajectory=SliderGoal((0.1, 0.1, 0.1))))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -85,7 +85,7 @@ def test_batch_codes_match_single_checks():
     rng = np.random.default_rng(7)
     poses = np.column_stack([rng.uniform(0.3, 0.6, 300), rng.uniform(-0.6, 0.6, 300), rng.uniform(-0.6, 0.6, 300)])
     codes = reach_codes(ROBOT.params, poses)
-    for p, c in zip(poses, codes):
+    for p, c in zip(poses, codes, strict=True):
         assert REASONS[int(c)] == ROBOT.reachable(*p).reason
     assert {REASONS[int(c)] for c in codes} >= {"ok", "roll_range", "pitch_range"}
 

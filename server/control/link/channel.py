@@ -298,8 +298,9 @@ class CommandServer:
                 self._plans.put_nowait((conn, command))
             except queue.Full:
                 conn.pending -= 1
-                self._answer_now(conn, Reject(command.id, command.kind, "busy: two trajectory or gain commands are being "
-                                                                        "checked; send this one when one is answered"))
+                self._answer_now(conn, Reject(command.id, command.kind,
+                                              "busy: two trajectory or gain commands are being checked; send this one "
+                                              "when one is answered"))
             return
         self._inbox.append((conn, command, True))
 
@@ -431,7 +432,7 @@ class CommandServer:
             conn, command = item
             try:
                 out = self.precheck(command) if self.precheck is not None else command
-            except Exception as exc:  # noqa: BLE001 - answered, never raised into the loop
+            except Exception as exc:  # answered, never raised into the loop
                 out = Reject(command.id, command.kind, f"command check failed: {type(exc).__name__}: {exc}")
             if isinstance(out, Command):
                 self._inbox.append((conn, out, True))
@@ -568,7 +569,7 @@ def _answer(handler: Handler, command: Command) -> Reply:
         answer = handler(command)
     except CommandError as exc:
         answer = str(exc)
-    except Exception as exc:  # noqa: BLE001 - a handler bug must not take the loop down; report it
+    except Exception as exc:  # a handler bug must not take the loop down; report it
         answer = f"internal error: {type(exc).__name__}: {exc}"
     if answer is None:
         return Ack(command.id, command.kind)
@@ -674,7 +675,7 @@ class CommandClient:
                     frame = bytes(buf[4:4 + n])
                     del buf[:4 + n]
                     reply = REPLY_CODEC.decode(frame)
-                    return reply  # type: ignore[no-any-return]
+                    return reply
             left = deadline - time.monotonic()
             if left <= 0:
                 raise TimeoutError

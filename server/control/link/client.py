@@ -175,6 +175,8 @@ class LoopClient:
         before the error goes on: a failed start leaves no process behind.
 
         Raises:
+            ConfigError: the robot file or the options are refused (key, unit and bound named),
+                before any process is started.
             SharedStateError: a loop of that name runs already; the process exited, or did not
                 get ready within ``startup_timeout`` [s].
         """
@@ -182,12 +184,15 @@ class LoopClient:
         pid = running_pid(options.name)
         if pid is not None:
             raise SharedStateError(f"loop {options.name!r} already runs as pid {pid}: stop it or choose another name")
+        if robot is None and options.robot_file is not None:
+            from server.model import load_robot
+
+            # before the spawn: a bad robot file is one ConfigError naming key, unit and bound, here
+            robot = load_robot(options.robot_file)
+        if robot is not None:
+            options.check_robot(robot.params)
         process = LoopProcess(options, startup_timeout=startup_timeout)
         try:
-            if robot is None and options.robot_file is not None:
-                from server.model import load_robot
-
-                robot = load_robot(options.robot_file)
             return cls(options.name, robot=robot, process=process, **{"role": "operator", **client_options})
         except BaseException:
             process.terminate()

@@ -76,7 +76,7 @@ def show(value: Any) -> str:
         return f"an integer of {value.bit_length()} bits"
     try:
         return _SHOW.repr(value)[:80]
-    except Exception:  # noqa: BLE001 - a value whose repr fails is named by its type
+    except Exception:  # a value whose repr fails is named by its type
         return f"a {type(value).__name__}"
 
 
@@ -125,7 +125,7 @@ def estop_cause(cause: object) -> str:
         return "operator"
     try:
         text = cause if isinstance(cause, str) else str(cause)
-    except Exception:  # noqa: BLE001 - str() of a huge int or a broken object
+    except Exception:  # str() of a huge int or a broken object
         text = show(cause)
     return text[:ESTOP_CAUSE_BYTES].encode("utf-8", "replace")[:ESTOP_CAUSE_BYTES].decode("utf-8", "ignore") \
         or "operator"
@@ -523,7 +523,7 @@ class CommandChannel:
                 answer = handler(item)
             except CommandError as exc:
                 answer = str(exc)
-            except Exception as exc:  # noqa: BLE001 - a handler bug must not end the loop
+            except Exception as exc:  # a handler bug must not end the loop
                 answer = f"internal error: {type(exc).__name__}: {show(str(exc))}"
             if answer is None:
                 answer = Ack(item.id, item.kind)
@@ -553,7 +553,7 @@ def check(item: Any) -> Command | Reject:
         item.validate()
     except CommandError as exc:
         return Reject(_answer_id(item), item.kind, str(exc))
-    except Exception as exc:  # noqa: BLE001 - a validate() bug is a rejection, never a crash
+    except Exception as exc:  # a validate() bug is a rejection, never a crash
         return Reject(_answer_id(item), item.kind, f"command check failed: {type(exc).__name__}: {show(str(exc))}")
     return item
 

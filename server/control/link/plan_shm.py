@@ -191,9 +191,11 @@ def _header(raw: bytes, size: int, max_samples: int, name: str) -> tuple[int, fl
     magic, version, arrays, n, period, dtype = _HEADER.unpack(raw)
     where = f"trajectory.plan {name!r}"
     if magic != MAGIC or version != VERSION:
-        raise CommandError(f"{where}: not a prs3 plan segment of version {VERSION} (magic {magic!r}, version {version})")
+        raise CommandError(f"{where}: not a prs3 plan segment of version {VERSION} "
+                           f"(magic {magic!r}, version {version})")
     if arrays != _ARRAYS or dtype != _DTYPE_F8:
-        raise CommandError(f"{where}: declares {arrays} arrays of dtype code {dtype}; expected {_ARRAYS} of <f8 (code 1)")
+        raise CommandError(f"{where}: declares {arrays} arrays of dtype code {dtype}; "
+                           f"expected {_ARRAYS} of <f8 (code 1)")
     if not 2 <= n <= max_samples:
         raise CommandError(f"{where}: declares {n} samples; a plan holds 2 to {max_samples} samples")
     if not (np.isfinite(period) and period > 0.0):

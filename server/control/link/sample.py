@@ -78,7 +78,7 @@ class Sample:
     @classmethod
     def from_record(cls, record: np.void) -> Sample:
         """Decode one :data:`RECORD_DTYPE` record (a snapshot or one row of the history)."""
-        values = dict(zip(_NAMES, record.item()))
+        values = dict(zip(_NAMES, record.item(), strict=True))
         for name, value in values.items():
             if isinstance(value, np.ndarray):
                 values[name] = tuple(value.tolist())
@@ -92,7 +92,8 @@ def _check_fields() -> None:
     """Every record field has its Sample field (the record layout is defined in shm.py only)."""
     missing = set(_NAMES) - {f.name for f in fields(Sample)}
     if missing:  # pragma: no cover - a layout change without this module's
-        raise SharedStateError(f"Sample lacks the record fields {sorted(missing)}: update server/control/link/sample.py")
+        raise SharedStateError(f"Sample lacks the record fields {sorted(missing)}: "
+                               "update server/control/link/sample.py")
 
 
 _check_fields()

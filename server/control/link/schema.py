@@ -75,7 +75,7 @@ def _strict(hint: Any) -> Any:
 def _command_model(cls: type[commands.Command]) -> type[BaseModel]:
     """A pydantic model of ``cls``'s fields, tagged ``kind: Literal[cls.kind]``."""
     hints = typing.get_type_hints(cls)
-    fields: dict[str, Any] = {"kind": (Literal[cls.kind], ...)}  # type: ignore[valid-type]
+    fields: dict[str, Any] = {"kind": (Literal[cls.kind], ...)}
     for f in dataclasses.fields(cls):
         default = ... if f.default is dataclasses.MISSING else f.default
         fields[f.name] = (_strict(hints[f.name]), default)

@@ -32,6 +32,7 @@ import re
 import struct
 import time
 import zlib
+from collections.abc import Mapping
 from multiprocessing import resource_tracker, shared_memory
 from typing import Any, Literal
 
@@ -101,8 +102,9 @@ _SEQ_AT, _SNAP_AT, _HB_AT, _WIDX_AT, _STAMP_AT, _ESTOP_AT, _RING_AT = 64, 128, 3
 
 def _struct_format(dtype: np.dtype) -> str:
     parts = []
-    for name in dtype.names:
-        sub, _ = dtype.fields[name]
+    fields: Mapping[str, tuple[Any, ...]] = dtype.fields or {}
+    for name in dtype.names or ():
+        sub = fields[name][0]
         base, shape = (sub.subdtype if sub.subdtype else (sub, ()))
         count = int(np.prod(shape)) if shape else 1
         parts.append(f"{count if count > 1 else ''}{_STRUCT_CODES[base.str]}")
@@ -133,22 +135,31 @@ def _open_untracked(name: str) -> shared_memory.SharedMemory:
     attaching process exits (bpo-39959): a front end that exits would destroy the loop's block.
     """
     try:
-        return shared_memory.SharedMemory(name, track=False)  # type: ignore[call-arg]  # 3.13+
+        # typeshed knows ``track`` only from Python 3.13 on (mypy checks against 3.11)
+        return shared_memory.SharedMemory(name, track=False)  # type: ignore[call-arg]
     except TypeError:
         pass
     register = resource_tracker.register
-    resource_tracker.register = lambda *args, **kwargs: None  # type: ignore[assignment]
+    resource_tracker.register = lambda *args, **kwargs: None
     try:
         return shared_memory.SharedMemory(name)
     finally:
-        resource_tracker.register = register  # type: ignore[assignment]
+        resource_tracker.register = register
+
+
+def _buffer(shm: shared_memory.SharedMemory) -> memoryview:
+    """The block's bytes (typeshed types ``SharedMemory.buf`` as optional: None once closed)."""
+    buf = shm.buf
+    if buf is None:
+        raise SharedStateError(f"shared block {shm.name!r} is closed")
+    return buf
 
 
 def _header_pid(shm: shared_memory.SharedMemory) -> int | None:
     """The creator's pid in a prs3 block's header (None: not a prs3 block)."""
     if shm.size < _HEADER.size:
         return None
-    magic, *_, pid = _HEADER.unpack_from(shm.buf, 0)
+    magic, *_, pid = _HEADER.unpack_from(_buffer(shm), 0)
     return int(pid) if magic == _MAGIC else None
 
 
@@ -166,14 +177,14 @@ class SharedState:
     """The shared block; use :meth:`create` (control process) or :meth:`attach` (readers)."""
 
     def __init__(self, shm: shared_memory.SharedMemory, *, owner: bool) -> None:
-        self._shm = shm
+        self._shm: shared_memory.SharedMemory | None = shm
         self.owner = owner
         self.name = shm.name
-        magic, version, size, capacity, lhash, created, pid = _HEADER.unpack_from(shm.buf, 0)
+        buf = _buffer(shm)
+        _, _, _, capacity, _, created, pid = _HEADER.unpack_from(buf, 0)  # magic etc. checked by attach
         self.capacity = int(capacity)
         self.created = created
         self.owner_pid = int(pid)
-        buf = shm.buf
         self._buf = buf
         self._seq = np.ndarray((1,), "<u8", buf, _SEQ_AT)
         self._snap = np.ndarray((1,), RECORD_DTYPE, buf, _SNAP_AT)
@@ -219,8 +230,9 @@ class SharedState:
         except FileExistsError:
             raise SharedStateError(f"shared state {name!r} exists: another control loop runs "
                                    f"(or a crashed one left it; create(..., replace=True))") from None
-        shm.buf[:_RING_AT] = bytes(_RING_AT)
-        _HEADER.pack_into(shm.buf, 0, _MAGIC, LAYOUT_VERSION, RECORD_DTYPE.itemsize, capacity, layout_hash(),
+        buf = _buffer(shm)
+        buf[:_RING_AT] = bytes(_RING_AT)
+        _HEADER.pack_into(buf, 0, _MAGIC, LAYOUT_VERSION, RECORD_DTYPE.itemsize, capacity, layout_hash(),
                           time.time(), os.getpid())
         return cls(shm, owner=True)
 
@@ -247,7 +259,7 @@ class SharedState:
     def _validate(shm: shared_memory.SharedMemory) -> None:
         if shm.size < _RING_AT:
             raise SharedStateError(f"shared block {shm.name!r} is {shm.size} bytes: not a prs3 state block")
-        magic, version, size, capacity, lhash, _, _ = _HEADER.unpack_from(shm.buf, 0)
+        magic, version, size, capacity, lhash, _, _ = _HEADER.unpack_from(_buffer(shm), 0)
         if magic != _MAGIC:
             raise SharedStateError(f"shared block {shm.name!r} is not a prs3 state block (magic {magic!r})")
         if version != LAYOUT_VERSION or size != RECORD_DTYPE.itemsize or lhash != layout_hash():

@@ -117,7 +117,8 @@ class Codec:
             plan, signature = self._plan_of(cls)
             code = zlib.crc32(signature.encode()) & 0xFFFF
             if code in self._by_code:
-                raise InputTypeError(f"wire kind code {code} of {cls.__name__} collides with {self._by_code[code][0].__name__}")
+                other = self._by_code[code][0].__name__
+                raise InputTypeError(f"wire kind code {code} of {cls.__name__} collides with {other}")
             self._by_code[code] = (cls, plan)
             self._code[cls] = code
 
@@ -225,8 +226,10 @@ class Codec:
             if any(i is None for i in items):
                 return None
             return _fixed(items)  # type: ignore[arg-type]
-        if isinstance(hint, type) and callable(getattr(hint, "to_json", None)) and callable(getattr(hint, "from_json", None)):
-            return _json_field(hint, self.max_frame)  # before dataclasses: a typed payload (LoopStatus) says how it goes
+        json_codec = callable(getattr(hint, "to_json", None)) and callable(getattr(hint, "from_json", None))
+        if isinstance(hint, type) and json_codec:
+            # before dataclasses: a typed payload (LoopStatus) says how it goes
+            return _json_field(hint, self.max_frame)
         if isinstance(hint, type) and dataclasses.is_dataclass(hint):
             plan, sig = self._plan_of(hint)
             return _nested(hint, plan, sig)
@@ -279,7 +282,7 @@ def _construct(cls: type, values: dict[str, Any], kind: str) -> Any:
         return cls(**values)
     except WireError:
         raise
-    except Exception as exc:  # noqa: BLE001 - the constructor's validation names the field
+    except Exception as exc:  # the constructor's validation names the field
         message = str(exc) if isinstance(exc, (ValueError, TypeError)) else f"{type(exc).__name__}: {exc}"
         raise WireError(message if kind in message else f"{kind}: {message}") from None
 
@@ -384,7 +387,7 @@ def _fixed(items: list[tuple[Encoder, Decoder, str]]) -> tuple[Encoder, Decoder,
     def enc_tuple(value: Any, out: bytearray, path: str) -> None:
         if not isinstance(value, (tuple, list)) or len(value) != n:
             raise WireError(f"{path} must be a tuple of {n}, got {_shape(value)}")
-        for i, ((enc, _, _), v) in enumerate(zip(items, value)):
+        for i, ((enc, _, _), v) in enumerate(zip(items, value, strict=True)):
             enc(v, out, f"{path}[{i}]")
 
     def dec_tuple(reader: _Reader, path: str) -> tuple[Any, ...]:
@@ -426,7 +429,7 @@ def _json_field(cls: Any, cap: int) -> tuple[Encoder, Decoder, str]:
         raw = reader.take(n, path)
         try:
             return cls.from_json(raw.decode("utf-8"))
-        except Exception as exc:  # noqa: BLE001 - any parse failure is a malformed field
+        except Exception as exc:  # any parse failure is a malformed field
             raise WireError(f"{path}: malformed {cls.__name__} JSON: {type(exc).__name__}: {str(exc)[:200]}") from None
 
     return enc_json, dec_json, f"json[{cls.__name__}]"

@@ -220,8 +220,8 @@ def jog(loop: ControlLoop, cmd: commands.Jog) -> Answer:
 def _limited(cmd: commands.Jog, limiter: JogLimiter) -> Answer:
     """An Ack that says which jog rates were limited to the limiter's max_speed (None if none were)."""
     names, units = ("heave", "roll", "pitch"), ("m/s", "rad/s", "rad/s")
-    over = [f"{n} {abs(r):.4g} {u} to {m:.4g} {u}" for n, u, r, m in zip(names, units, cmd.rates, limiter.max_speed)
-            if abs(r) > m]
+    over = [f"{n} {abs(r):.4g} {u} to {m:.4g} {u}"
+            for n, u, r, m in zip(names, units, cmd.rates, limiter.max_speed, strict=True) if abs(r) > m]
     if not over:
         return None
     return commands.Ack(cmd.id, cmd.kind, f"jog rates limited to max_speed: {', '.join(over)}")

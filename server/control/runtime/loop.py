@@ -46,25 +46,32 @@ from typing import Any
 import numpy as np
 
 from server.control.controller import JointReference
-from server.control.link import commands
-from server.control.runtime import handlers
 from server.control.cycle import ControlCycle, ControlOutput
 from server.control.homing import HardStopHoming, HomingStatus
-from server.control.safety.limits import Limits
-from server.control.safety.plan_check import check_plan_grid, check_plan_samples
-from server.control.trajectories.braking import BrakingSource
-from server.control.trajectories.jog import JogLimiter, pose_code_function
-from server.control.trajectories.sources import (HoldSource, JogSource, PlannedTrajectory, PlaybackSource, ReferenceSource,
-                                       SliderGoal, SliderMove)
-from server.control.registry import available_controllers, create_controller
-from server.control.runtime.realtime import numba_cache_counts, resident_memory
-from server.control.safety.supervisor import OUTPUT_STATES, SafetyEvent, SafetyState, Supervisor
-from server.control.link.plan_shm import read_plan
+from server.control.link import commands
+from server.control.link.options import LoopOptions
+from server.control.link.plan_shm import PlanChunk, read_plan
 from server.control.link.shm import SharedState
 from server.control.link.status import LoopStatus, MemoryUse, NumbaCounts, StartupReport, TimingReport
-from server.control.link.options import LoopOptions
+from server.control.registry import available_controllers, create_controller
+from server.control.runtime import handlers
+from server.control.runtime.realtime import numba_cache_counts, resident_memory
 from server.control.runtime.timing import PeriodicTimer, TimingStats
+from server.control.safety.limits import Limits
+from server.control.safety.plan_check import check_plan_grid, check_plan_samples
+from server.control.safety.supervisor import OUTPUT_STATES, SafetyEvent, SafetyState, Supervisor
 from server.control.trajectories import JointTrajectory, plan
+from server.control.trajectories.braking import BrakingSource
+from server.control.trajectories.jog import JogLimiter, pose_code_function
+from server.control.trajectories.sources import (
+    HoldSource,
+    JogSource,
+    PlannedTrajectory,
+    PlaybackSource,
+    ReferenceSource,
+    SliderGoal,
+    SliderMove,
+)
 from server.errors import HardwareError, Prs3Error
 from server.io.hardware import HardwareInterface, Lifecycle, Status
 from server.io.homing import parked_sliders
@@ -73,12 +80,17 @@ from server.model.robot import Robot
 __all__ = ["ControlLoop"]
 
 log = logging.getLogger("prs3.loop")
-S = SafetyState
 
 _LAW_CAUSES = frozenset({"estimation", "instability", "saturation_time", "slider_speed"})
 """Latch causes that blame the law in charge: a category-1 stop then brakes with the fallback law."""
 _FALLBACK_LAW = "pd-g"
 """Law of a category-1 stop when the one in charge failed (PD + gravity, default gains)."""
+
+
+def _triple(gain: np.ndarray) -> tuple[float, float, float]:
+    """One gain per slider as plain floats."""
+    a, b, c = np.ravel(gain).tolist()
+    return float(a), float(b), float(c)
 
 
 class ControlLoop:
@@ -133,9 +145,9 @@ class ControlLoop:
         self._nan3 = (math.nan, math.nan, math.nan)
         self._volts = np.zeros(3)
         self._forces = np.zeros(3)
-        self._speeds = np.zeros(3)
+        self._velocity = np.zeros(3)
         self._pose: tuple[float, float, float] = self._nan3
-        self._ref = self._nan3
+        self._ref: tuple[float, ...] | np.ndarray = self._nan3  # slider reference [m]
         self._last_reference: JointReference | None = None
         self._stop = False
         self._last_overrun_log = -math.inf
@@ -232,7 +244,7 @@ class ControlLoop:
         saturated = None
         failure = ""
         est_ns = law_ns = 0
-        if state is S.HOMING and self.homing is not None and read_ok:
+        if state is SafetyState.HOMING and self.homing is not None and read_ok:
             homing_out = self._homing_step(self.homing, t, dt, sliders)
             volts, saturated, self._forces = homing_out.volts, homing_out.saturated, homing_out.forces
         elif read_ok and (sup.homed or sup.braking):
@@ -255,7 +267,7 @@ class ControlLoop:
                     js, _ = self.cycle.estimate(dt, sliders.copy())
                     est_ns = clock() - t_e
                     self._forces = self._zeros
-                self._speeds = js.velocity
+                self._velocity = js.velocity
                 p = js.pose
                 if p is not None:
                     self._pose = (p.heave, p.roll, p.pitch)
@@ -265,7 +277,7 @@ class ControlLoop:
                 volts, saturated = self._zeros, None
         c2 = clock()
         self._volts = volts
-        violation = sup.update(t, dt, sliders, self._speeds, volts, saturated=saturated, count_step=hw.max_count_step,
+        violation = sup.update(t, dt, sliders, self._velocity, volts, saturated=saturated, count_step=hw.max_count_step,
                                reference=reference, pose_code=pose_code)
         if failure and violation is None:
             if self._braking is not None:
@@ -277,7 +289,7 @@ class ControlLoop:
             self._braking_progress(t)
         out = sup.gate(volts)
         hw.set_command(out)
-        if state is not sup.state and self.homing is not None and sup.state is not S.HOMING:
+        if state is not sup.state and self.homing is not None and sup.state is not SafetyState.HOMING:
             self.homing.abort(f"left homing for {sup.state.value}")
             self.homing = None
         c3 = clock()
@@ -334,7 +346,7 @@ class ControlLoop:
         sup, hw = self.supervisor, self.hw
         sliders = hw.positions.copy()
         fallback = sup.cause in _LAW_CAUSES
-        self.source = source = BrakingSource(sliders, self._speeds, self.robot.params.safety.braking_deceleration, t)
+        self.source = source = BrakingSource(sliders, self._velocity, self.robot.params.safety.braking_deceleration, t)
         if fallback:
             self._fallback.reset(sliders)
         self._braking = _Braking(t0=t, fallback=fallback)
@@ -359,9 +371,9 @@ class ControlLoop:
         if t - brake.t0 > sf.max_braking_time:
             sup.end_braking(f"max_braking_time {sf.max_braking_time:g} s passed before rest", t=t)
         elif brake.brakes_at is None:
-            s = self._speeds
+            velocity = self._velocity
             rest = sf.rest_speed
-            if self.source.done and abs(s[0]) < rest and abs(s[1]) < rest and abs(s[2]) < rest:
+            if self.source.done and abs(velocity[0]) < rest and abs(velocity[1]) < rest and abs(velocity[2]) < rest:
                 if not hw.params.hardware.holding_brakes:
                     sup.end_braking(f"at rest after {t - brake.t0:.3g} s", t=t)
                 else:
@@ -379,13 +391,13 @@ class ControlLoop:
         """The homing law's forces as volts (the cycle's one conversion); on DONE the offsets."""
         out = self.cycle.command(homing.step(t, dt, sliders))
         status = homing.status
-        self._speeds = np.array(homing.speeds)
+        self._velocity = np.array(homing.velocity)
         if status is HomingStatus.DONE:
             self.homing = None
             self.hw.home_to(np.full(3, homing.stop_position))
             self.supervisor.set_homed(True)
             self.cycle.reset(self.hw.positions.copy())
-            self.supervisor.request(S.IDLE, t=t, reason="homed at the hard stops")
+            self.supervisor.request(SafetyState.IDLE, t=t, reason="homed at the hard stops")
         elif status is HomingStatus.FAILED:
             self.homing = None
             self.supervisor.fault("homing", homing.reason, t=t)
@@ -394,7 +406,7 @@ class ControlLoop:
     def _hardware_failed(self, t: float, message: str) -> None:
         sup = self.supervisor
         sup.hold("hardware", message)
-        if sup.state is not S.FAULT and sup.state is not S.ESTOP:
+        if sup.state is not SafetyState.FAULT and sup.state is not SafetyState.ESTOP:
             sup.fault("hardware", message, t=t)
 
     def _follow(self, t: float) -> None:
@@ -411,16 +423,16 @@ class ControlLoop:
 
     def _source_progress(self, t: float) -> None:
         sup, src = self.supervisor, self.source
-        if sup.state is S.RUNNING and src.done:
+        if sup.state is SafetyState.RUNNING and src.done:
             self._hold_here(t, f"{src.name} finished")
-            sup.request(S.READY, t=t, reason=f"{src.name} finished")
-        elif sup.state is S.PARKING and src.done:
+            sup.request(SafetyState.READY, t=t, reason=f"{src.name} finished")
+        elif sup.state is SafetyState.PARKING and src.done:
             if self.options.park_then == "disable":
-                sup.request(S.IDLE, t=t, reason="parked")
+                sup.request(SafetyState.IDLE, t=t, reason="parked")
                 self._follow(t)
             else:
                 self._hold_here(t, "parked")
-                sup.request(S.READY, t=t, reason="parked, holding")
+                sup.request(SafetyState.READY, t=t, reason="parked, holding")
 
     def _hold_here(self, t: float, why: str) -> None:
         ref = self._ref if math.isfinite(self._ref[0]) else tuple(self.hw.positions)
@@ -433,7 +445,7 @@ class ControlLoop:
                 self._beats_seen = count
                 self._last_beat_t = t
         if (t - self._last_beat_t > self.options.heartbeat_timeout
-                and self.supervisor.state in (S.READY, S.RUNNING)):
+                and self.supervisor.state in (SafetyState.READY, SafetyState.RUNNING)):
             log.warning("front end silent for %.3g s (> heartbeat_timeout %.3g s): parking",
                         t - self._last_beat_t, self.options.heartbeat_timeout)
             self._park(t, "front end heartbeat lost")
@@ -449,9 +461,9 @@ class ControlLoop:
         sat = self.cycle.last.output.saturated if self.cycle.last is not None else (False, False, False)
         flags = (1 if sat[0] else 0) | (2 if sat[1] else 0) | (4 if sat[2] else 0) | (128 if overrun else 0)
         shm.publish(t=t, period=dt, compute=getattr(self, "_compute", 0.0), late=late, slider_ref=self._ref,
-                    pose_ref=self.source.pose, sliders=self.hw.positions, slider_velocity=self._speeds, pose=self._pose,
-                    forces=self._forces, volts=volts, overruns=self.timing.overruns, controller=self.controller_id,
-                    state=self.supervisor.state.code, flags=flags)
+                    pose_ref=self.source.pose, sliders=self.hw.positions, slider_velocity=self._velocity,
+                    pose=self._pose, forces=self._forces, volts=volts, overruns=self.timing.overruns,
+                    controller=self.controller_id, state=self.supervisor.state.code, flags=flags)
 
     def _overrun(self, t: float, late: float) -> None:
         self.timing.overruns += 1
@@ -464,7 +476,8 @@ class ControlLoop:
             self._overruns_unlogged = 0
 
     def _on_event(self, event: SafetyEvent) -> None:
-        level = logging.WARNING if event.kind in ("violation",) or event.target in (S.FAULT, S.ESTOP) else logging.INFO
+        stop = event.target in (SafetyState.FAULT, SafetyState.ESTOP)
+        level = logging.WARNING if event.kind in ("violation",) or stop else logging.INFO
         log.log(level, "safety %s: %s -> %s: %s", event.kind, event.source.value, event.target.value, event.message)
 
     # -- commands (carried out by server.control.runtime.handlers, dispatched on type) ---------------
@@ -502,7 +515,7 @@ class ControlLoop:
         hits, compiled = numba_cache_counts()
         return LoopStatus(
             state=self.supervisor.state, cause=str(self.supervisor.cause or ""), homed=bool(self.supervisor.homed),
-            controller=ctl.name, gains={k: tuple(float(x) for x in np.ravel(v)) for k, v in ctl.gains.items()},
+            controller=ctl.name, gains={k: _triple(v) for k, v in ctl.gains.items()},
             controllers=tuple(self.controller_names), states=tuple(s.value for s in SafetyState),
             robot_file=None if o.robot_file is None else str(o.robot_file),
             model_file=None if o.model_file is None else str(o.model_file),
@@ -513,7 +526,7 @@ class ControlLoop:
 
     # -- what the command handlers use -------------------------------------------------------------
     @property
-    def reference(self) -> tuple[float, float, float]:
+    def reference(self) -> tuple[float, ...] | np.ndarray:
         """The slider reference the law last followed [m] (NaN before the first)."""
         return self._ref
 
@@ -540,7 +553,7 @@ class ControlLoop:
     def hold(self, sliders: Any) -> None:
         """Hold ``sliders`` [m] from now on (the reference becomes that set point)."""
         here = tuple(float(v) for v in sliders)
-        self._ref = here  # type: ignore[assignment]
+        self._ref = here
         self.source = HoldSource(here, self._pose)
 
     def hold_here(self, why: str) -> None:
@@ -553,7 +566,7 @@ class ControlLoop:
 
     def _park(self, t: float, why: str) -> str | None:
         start = self._ref if math.isfinite(self._ref[0]) else tuple(self.hw.positions)
-        decision = self.supervisor.request(S.PARKING, t=t, reason=why)
+        decision = self.supervisor.request(SafetyState.PARKING, t=t, reason=why)
         if not decision:
             return decision.reason
         o = self.options
@@ -585,7 +598,7 @@ class ControlLoop:
         why = ("" if prechecked else self.check_plan(joint)) or self.check_start(joint)
         if why:
             return why
-        decision = self.supervisor.request(S.RUNNING, t=self.t, reason=f"trajectory {description}".strip())
+        decision = self.supervisor.request(SafetyState.RUNNING, t=self.t, reason=f"trajectory {description}".strip())
         if not decision:
             return decision.reason
         self.source = PlaybackSource(joint, self.t)
@@ -634,14 +647,15 @@ class ControlLoop:
         if isinstance(item.trajectory, SliderGoal):
             return checked
         if not plan_here and not isinstance(item.trajectory, (PlannedTrajectory, JointTrajectory)):
-            return commands.Reject(item.id, item.kind, f"trajectory {type(item.trajectory).__name__} is not planned: the loop "
-                            "takes planned trajectories only (LoopClient.run_trajectory plans and checks one on the "
-                            "front end, then sends it)")
+            return commands.Reject(item.id, item.kind,
+                                   f"trajectory {type(item.trajectory).__name__} is not planned: the loop takes "
+                                   "planned trajectories only (LoopClient.run_trajectory plans and checks one on the "
+                                   "front end, then sends it)")
         try:
             joint = self._joint_of(item.trajectory)
         except Prs3Error as exc:  # TrajectoryError names time, pose and limit
             return commands.Reject(item.id, item.kind, str(exc))
-        except Exception as exc:  # noqa: BLE001 - an in-process object that is no trajectory: refused, not raised
+        except Exception as exc:  # an in-process object that is no trajectory: refused, not raised
             return commands.Reject(item.id, item.kind, f"trajectory could not be planned: {type(exc).__name__}: {exc}")
         why = self.check_plan(joint)
         if why:
@@ -664,14 +678,14 @@ class ControlLoop:
         if not (goal.max_speed <= self.limits.max_slider_speed and goal.max_speed > 0 and goal.max_accel > 0):
             return (f"slider move max_speed {goal.max_speed:g} m/s must be in (0, {self.limits.max_slider_speed:.4g}] "
                     f"and max_accel {goal.max_accel:g} m/s^2 > 0")
-        decision = self.supervisor.request(S.RUNNING, t=self.t, reason=f"slider move {description}".strip())
+        decision = self.supervisor.request(SafetyState.RUNNING, t=self.t, reason=f"slider move {description}".strip())
         if not decision:
             return decision.reason
         self.source = SliderMove(self._ref, g, self.t, max_speed=goal.max_speed, max_accel=goal.max_accel,
                                  min_duration=goal.duration)
         return None
 
-    def check_plan(self, joint: JointTrajectory) -> str:
+    def check_plan(self, joint: JointTrajectory | PlanChunk) -> str:
         """A planned trajectory the loop may play: its grid, and every sample
         (:func:`~server.control.safety.plan_check.check_plan_samples`: finite, soft stroke,
         slider speed and acceleration, derivatives consistent with the positions)."""

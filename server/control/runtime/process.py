@@ -19,15 +19,18 @@ import sys
 import time
 from typing import Any
 
-
 from server.control.link import commands
 from server.control.link.options import LoopOptions
+from server.control.link.shm import SharedState
 from server.control.runtime.guardian import start_guardian
 from server.control.runtime.loop import ControlLoop
+from server.control.runtime.realtime import (
+    disable_transparent_hugepages,
+    numba_cache_counts,
+    release_code_pages,
+    resident_memory,
+)
 from server.control.runtime.timing import TimingStats
-from server.control.runtime.realtime import (disable_transparent_hugepages, numba_cache_counts, release_code_pages,
-                                     resident_memory)
-from server.control.link.shm import SharedState
 from server.errors import Prs3Error, SharedStateError
 from server.io.hardware import HardwareInterface
 from server.io.sim_card import card_name
@@ -79,7 +82,7 @@ def _prime_cache(options: LoopOptions, backend: str) -> None:
             sim = backend != "comedi"
             _warm(options, open_hardware=sim)
             code = 0 if numba_cache_counts()[1] == 0 else 3
-        except BaseException:  # noqa: BLE001 - the parent builds again and reports the error
+        except BaseException:  # the parent builds again and reports the error
             code = 2
         finally:
             os._exit(code)

@@ -100,7 +100,8 @@ def configure_realtime(*, priority: int = 80, cpu: int | None = None, lock_memor
         try:
             libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
             if libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD) and libc.mallopt(_M_TRIM_THRESHOLD, 2 * MMAP_THRESHOLD):
-                notes.append(f"malloc: blocks >= {MMAP_THRESHOLD // 1024} KiB mapped on their own and unmapped when freed")
+                notes.append(f"malloc: blocks >= {MMAP_THRESHOLD // 1024} KiB mapped on their own and unmapped "
+                             "when freed")
         except (OSError, AttributeError):
             pass
     if disable_gc:

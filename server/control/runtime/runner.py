@@ -81,7 +81,7 @@ class RunLog:
 
     Attributes:
         t: (N,) [s]. reference, reference_velocity: q_d [m], q̇_d [m/s] (N, 3).
-        sliders: measured s (N, 3) [m]. rates: estimated ṡ (N, 3) [m/s].
+        sliders: measured s (N, 3) [m]. velocity: estimated ṡ (N, 3) [m/s].
         pose: measured (heave, roll, pitch) from FK (N, 3) [m, rad].
         forces: commanded slider forces (N, 3) [N]. volts: DAC command (N, 3) [V].
         saturated: (N, 3) bool. counts: raw encoder counts (N, 3).
@@ -95,7 +95,7 @@ class RunLog:
     reference: Array
     reference_velocity: Array
     sliders: Array
-    rates: Array
+    velocity: Array
     pose: Array
     forces: Array
     volts: Array
@@ -113,11 +113,11 @@ class RunLog:
         """e = q − q_d per sample (N, 3) [m]."""
         return self.sliders - self.reference
 
-    def columns(self) -> dict[str, Array]:
+    def columns(self) -> dict[str, npt.NDArray[Any]]:
         """Flat named columns (for CSV/Parquet)."""
-        out: dict[str, Array] = {"t": self.t}
+        out: dict[str, npt.NDArray[Any]] = {"t": self.t}
         for name, arr in (("q_ref", self.reference), ("qd_ref", self.reference_velocity), ("q", self.sliders),
-                          ("qd", self.rates), ("force", self.forces), ("volts", self.volts),
+                          ("qd", self.velocity), ("force", self.forces), ("volts", self.volts),
                           ("saturated", self.saturated.astype(np.int8)), ("counts", self.counts)):
             for i in range(3):
                 out[f"{name}{i + 1}"] = arr[:, i]
@@ -179,7 +179,7 @@ def run_closed_loop(robot: Robot, hardware: HardwareInterface, controller: Contr
     sup = _running_supervisor(lim, 0.0)
     hardware.activate()
     n = int(steps)
-    cols = {k: np.empty((n, 3)) for k in ("ref", "refv", "s", "sd", "pose", "f", "v")}
+    cols = {k: np.empty((n, 3)) for k in ("ref", "refv", "s", "velocity", "pose", "f", "v")}
     sat = np.zeros((n, 3), dtype=np.bool_)
     counts = np.zeros((n, 3), dtype=np.int64)
     iters = np.zeros(n, dtype=np.int64)
@@ -216,7 +216,7 @@ def run_closed_loop(robot: Robot, hardware: HardwareInterface, controller: Contr
                 raise SafetyError(f"offline run of {controller.title or controller.name} stopped: "
                                   f"{RunViolation(k, t, violation).message}", reason=violation.limit)
             cols["ref"][k], cols["refv"][k] = ref.position, ref.velocity
-            cols["s"][k], cols["sd"][k] = res.state.position, res.state.velocity
+            cols["s"][k], cols["velocity"][k] = res.state.position, res.state.velocity
             cols["pose"][k] = (p.heave, p.roll, p.pitch) if p is not None else np.nan
             cols["f"][k], cols["v"][k] = res.output.forces, res.output.volts
             sat[k] = res.output.saturated
@@ -226,6 +226,6 @@ def run_closed_loop(robot: Robot, hardware: HardwareInterface, controller: Contr
     finally:
         if hardware.state is Lifecycle.ACTIVE:
             hardware.deactivate()
-    return RunLog(np.arange(n) * T, cols["ref"], cols["refv"], cols["s"], cols["sd"], cols["pose"],
-                  cols["f"], cols["v"], sat, counts, iters, cost,
+    return RunLog(np.arange(n, dtype=np.float64) * T, cols["ref"], cols["refv"], cols["s"], cols["velocity"],
+                  cols["pose"], cols["f"], cols["v"], sat, counts, iters, cost,
                   controller.title or controller.name, T, dict(meta or {}), tuple(recorded))

@@ -13,8 +13,15 @@
 from server.control.safety.instability import InstabilityDetector
 from server.control.safety.limits import LIMITS, LimitChecker, Limits, LimitSpec, Violation
 from server.control.safety.plan_check import check_plan_grid, check_plan_samples, check_target, check_task_samples
-from server.control.safety.supervisor import (OUTPUT_STATES, TRANSITIONS, UNHOMING_CAUSES, Decision, SafetyEvent,
-                                              SafetyState, Supervisor)
+from server.control.safety.supervisor import (
+                                              OUTPUT_STATES,
+                                              TRANSITIONS,
+                                              UNHOMING_CAUSES,
+                                              Decision,
+                                              SafetyEvent,
+                                              SafetyState,
+                                              Supervisor,
+)
 
 __all__ = [
     "Decision",

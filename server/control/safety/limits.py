@@ -50,7 +50,8 @@ LIMITS: tuple[LimitSpec, ...] = (
     LimitSpec("slider_speed", "m/s", "fault", "slider faster than the motor's drive.max_speed allows"),
     LimitSpec("workspace", "", "fault", "measured pose outside the workspace (server.model.workspace)"),
     LimitSpec("following_error", "m", "fault", "|reference − measured| of a slider too large"),
-    LimitSpec("instability", "", "fault", "the loop oscillates with a growing amplitude (server.control.safety.instability)"),
+    LimitSpec("instability", "", "fault",
+              "the loop oscillates with a growing amplitude (server.control.safety.instability)"),
     LimitSpec("saturation_time", "s", "fault", "control law's output held at the drive's limit too long"),
 )
 """Every limit, in the order of checking."""
@@ -91,7 +92,8 @@ class Limits:
     soft_stroke: tuple[float, float]
     """Allowed slider heights in operation [m]."""
     max_slider_speed: float
-    """[m/s]"""
+    """Bound on every slider's speed |ṡᵢ| [m/s]: a "speed" is a magnitude or a limit, the signed
+    quantity ṡ is a "velocity" (the README's Conventions)."""
     max_following_error: float
     """[m]"""
     max_saturation_time: float
@@ -198,7 +200,7 @@ class LimitChecker:
         self._sat_time[0] = self._sat_time[1] = self._sat_time[2] = 0.0
         self.instability.reset()
 
-    def check(self, dt: float, sliders: Array, speeds: Array, volts: Array, count_step: int, *,
+    def check(self, dt: float, sliders: Array, velocity: Array, volts: Array, count_step: int, *,
               saturated: npt.NDArray[np.bool_] | None = None, positions_valid: bool = True, soft: bool = True,
               output_active: bool = True, reference: Array | None = None,
               pose_code: int | None = None) -> Violation | None:
@@ -207,7 +209,7 @@ class LimitChecker:
         Args:
             dt: measured period [s].
             sliders: measured slider heights [m].
-            speeds: estimated slider speeds [m/s].
+            velocity: estimated slider velocity ṡ [m/s].
             volts: command before it reaches the hardware [V] (checked to be finite).
             count_step: largest |count change| of an encoder this cycle [count].
             saturated: the law's saturation flag per slider this cycle
@@ -240,9 +242,9 @@ class LimitChecker:
                     return v
         if output_active:
             vmax = lim.max_slider_speed
-            for i, sd in enumerate(speeds.tolist()):
-                if not -vmax <= sd <= vmax:
-                    return self._violation("slider_speed", sd, vmax, i)
+            for i, v in enumerate(velocity.tolist()):
+                if not -vmax <= v <= vmax:
+                    return self._violation("slider_speed", v, vmax, i)
         if positions_valid and soft and pose_code is not None:
             if pose_code == 0:
                 self._pose_armed = True

@@ -99,32 +99,36 @@ def check_plan_samples(position: npt.ArrayLike, velocity: npt.ArrayLike, acceler
     """
     if not (math.isfinite(period) and period > 0.0):
         return f"trajectory grid period must be a finite number > 0 s, got {period!r}"
-    q, qd, qdd = (np.asarray(a, dtype=np.float64) for a in (position, velocity, acceleration))
-    if q.ndim != 2 or q.shape[1:] != (3,) or qd.shape != q.shape or qdd.shape != q.shape or q.shape[0] == 0:
+    position, velocity, acceleration = (np.asarray(a, dtype=np.float64) for a in (position, velocity, acceleration))
+    shape = position.shape
+    if position.ndim != 2 or shape[1:] != (3,) or velocity.shape != shape or acceleration.shape != shape \
+            or not shape[0]:
         return (f"trajectory needs position, velocity and acceleration of shape (N, 3) with N >= 1, "
-                f"got {q.shape}, {qd.shape}, {qdd.shape}")
-    for name, unit, a in (("position", "m", q), ("velocity", "m/s", qd), ("acceleration", "m/s^2", qdd)):
+                f"got {position.shape}, {velocity.shape}, {acceleration.shape}")
+    for name, unit, a in (("position", "m", position), ("velocity", "m/s", velocity),
+                          ("acceleration", "m/s^2", acceleration)):
         bad = ~np.isfinite(a)
         if bad.any():
             k, i = np.argwhere(bad)[0]
             return (f"trajectory has non-finite slider references: {name} {a[k, i]} {unit} at "
                     f"{_where(k, i, period, offset)}")
     lo, hi = limits.soft_stroke
-    outside = (q < lo) | (q > hi)
+    outside = (position < lo) | (position > hi)
     if outside.any():
         k, i = np.argwhere(outside)[0]
-        return (f"trajectory leaves the soft stroke [{lo:g}, {hi:g}] m: position {q[k, i]:.6g} m at "
-                f"{_where(k, i, period, offset)} (slider references {q.min():.4g}..{q.max():.4g} m)")
-    why = _bounded(qd, limits.max_slider_speed, "speed", "m/s", period, offset)
+        return (f"trajectory leaves the soft stroke [{lo:g}, {hi:g}] m: position {position[k, i]:.6g} m at "
+                f"{_where(k, i, period, offset)} "
+                f"(slider references {position.min():.4g}..{position.max():.4g} m)")
+    why = _bounded(velocity, limits.max_slider_speed, "speed", "m/s", period, offset)
     if why:
         return why
-    why = _bounded(qdd, limits.max_slider_accel, "acceleration", "m/s^2", period, offset)
+    why = _bounded(acceleration, limits.max_slider_accel, "acceleration", "m/s^2", period, offset)
     if why:
         return why
-    if q.shape[0] < 3:
+    if position.shape[0] < 3:
         return ""
-    why = _consistent(qd, q, period, offset, "velocity", "position", "m/s", VELOCITY_TOLERANCE)
-    return why or _consistent(qdd, qd, period, offset, "acceleration", "velocity", "m/s^2",
+    why = _consistent(velocity, position, period, offset, "velocity", "position", "m/s", VELOCITY_TOLERANCE)
+    return why or _consistent(acceleration, velocity, period, offset, "acceleration", "velocity", "m/s^2",
                               ACCELERATION_TOLERANCE)
 
 

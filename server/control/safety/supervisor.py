@@ -43,7 +43,7 @@ ready.
 The loop each cycle, after the control law::
 
     out = cycle.step(t, dt, sliders, ref)   # the law's forces + saturation flags -> volts
-    violation = supervisor.update(t, dt, sliders, speeds, out.volts, saturated=out.saturated,
+    violation = supervisor.update(t, dt, sliders, velocity, out.volts, saturated=out.saturated,
                                   count_step=hw.max_count_step, reference=s_ref, pose_code=code)
     hw.set_command(supervisor.gate(out.volts))   # 0 V the same cycle a limit breaks
     hw.write(t, dt)
@@ -81,7 +81,7 @@ __all__ = [
 Array = npt.NDArray[np.float64]
 
 
-class SafetyState(str, enum.Enum):
+class SafetyState(str, enum.Enum):  # noqa: UP042 - StrEnum would change str() and format() of a state
     """Operating state of the robot (the value is what the console and the recorder show)."""
 
     IDLE = "idle"
@@ -99,21 +99,22 @@ class SafetyState(str, enum.Enum):
 
 
 _CODES = {s: i for i, s in enumerate(SafetyState)}
-S = SafetyState
 
 TRANSITIONS: Mapping[SafetyState, frozenset[SafetyState]] = MappingProxyType({
-    S.IDLE: frozenset({S.HOMING, S.READY, S.FAULT, S.ESTOP}),
-    S.HOMING: frozenset({S.IDLE, S.READY, S.FAULT, S.ESTOP}),
-    S.READY: frozenset({S.IDLE, S.HOMING, S.RUNNING, S.PARKING, S.FAULT, S.ESTOP}),
-    S.RUNNING: frozenset({S.READY, S.PARKING, S.FAULT, S.ESTOP}),
-    S.PARKING: frozenset({S.IDLE, S.READY, S.FAULT, S.ESTOP}),
-    S.FAULT: frozenset({S.IDLE, S.ESTOP}),
-    S.ESTOP: frozenset({S.IDLE}),
+    SafetyState.IDLE: frozenset({SafetyState.HOMING, SafetyState.READY, SafetyState.FAULT, SafetyState.ESTOP}),
+    SafetyState.HOMING: frozenset({SafetyState.IDLE, SafetyState.READY, SafetyState.FAULT, SafetyState.ESTOP}),
+    SafetyState.READY: frozenset({SafetyState.IDLE, SafetyState.HOMING, SafetyState.RUNNING, SafetyState.PARKING,
+                                  SafetyState.FAULT, SafetyState.ESTOP}),
+    SafetyState.RUNNING: frozenset({SafetyState.READY, SafetyState.PARKING, SafetyState.FAULT, SafetyState.ESTOP}),
+    SafetyState.PARKING: frozenset({SafetyState.IDLE, SafetyState.READY, SafetyState.FAULT, SafetyState.ESTOP}),
+    SafetyState.FAULT: frozenset({SafetyState.IDLE, SafetyState.ESTOP}),
+    SafetyState.ESTOP: frozenset({SafetyState.IDLE}),
 })
 """Allowed transitions. Leaving fault/estop for idle is reset()'s alone; ready, running and
 parking also need the encoders homed."""
 
-OUTPUT_STATES: frozenset[SafetyState] = frozenset({S.HOMING, S.READY, S.RUNNING, S.PARKING})
+OUTPUT_STATES: frozenset[SafetyState] = frozenset({SafetyState.HOMING, SafetyState.READY, SafetyState.RUNNING,
+                                                    SafetyState.PARKING})
 """States in which the output reaches the enabled amplifiers."""
 
 UNHOMING_CAUSES: frozenset[str] = frozenset({"encoder_jump", "hard_stroke", "hardware"})
@@ -124,10 +125,10 @@ CATEGORY_0_CAUSES: frozenset[str] = frozenset({"encoder_jump", "hard_stroke", "h
 """Causes that always stop in category 0: the positions or the output cannot be trusted to
 brake with (or the e-stop input was pressed), so the power goes off at once."""
 
-_BRAKABLE = frozenset({S.READY, S.RUNNING, S.PARKING})
-_NEEDS_HOMED = frozenset({S.READY, S.RUNNING, S.PARKING})
-_LATCHED = frozenset({S.FAULT, S.ESTOP})
-_SOFT_STATES = frozenset({S.READY, S.RUNNING})
+_BRAKABLE = frozenset({SafetyState.READY, SafetyState.RUNNING, SafetyState.PARKING})
+_NEEDS_HOMED = frozenset({SafetyState.READY, SafetyState.RUNNING, SafetyState.PARKING})
+_LATCHED = frozenset({SafetyState.FAULT, SafetyState.ESTOP})
+_SOFT_STATES = frozenset({SafetyState.READY, SafetyState.RUNNING})
 
 
 @dataclass(frozen=True, slots=True)
@@ -169,10 +170,10 @@ class Supervisor:
         for name, value in (("estop_category", estop_category), ("fault_category", fault_category)):
             if value not in (0, 1) or isinstance(value, bool):
                 raise SafetyError(f"{name} must be the stop category 0 or 1, got {value!r}", reason=name)
-        self._categories = {S.ESTOP: int(estop_category), S.FAULT: int(fault_category)}
+        self._categories = {SafetyState.ESTOP: int(estop_category), SafetyState.FAULT: int(fault_category)}
         self._braking = False
         self.checker = LimitChecker(limits)
-        self._state = S.IDLE
+        self._state = SafetyState.IDLE
         self._homed = False
         self._cause = ""
         self._cause_violation: Violation | None = None
@@ -247,12 +248,12 @@ class Supervisor:
             message: details for the event ("" uses the cause).
             category: 0 forces a category-0 stop (also ending a braking); None: the configured one.
         """
-        self._latch(S.ESTOP, cause, None, t, message, category)
+        self._latch(SafetyState.ESTOP, cause, None, t, message, category)
 
     def fault(self, cause: str, message: str = "", *, t: float = math.nan, category: int | None = None) -> None:
         """Enter fault (e.g. cause "hardware" with the backend's last_error); an e-stop stays one."""
-        if self._state is not S.ESTOP:
-            self._latch(S.FAULT, cause, None, t, message, category)
+        if self._state is not SafetyState.ESTOP:
+            self._latch(SafetyState.FAULT, cause, None, t, message, category)
         elif category == 0 or cause in CATEGORY_0_CAUSES:
             self.end_braking(f"{cause}: {message or cause}", t=t)
 
@@ -274,30 +275,31 @@ class Supervisor:
     def reset(self, *, t: float = math.nan) -> Decision:
         """Leave fault/estop for idle once the cause has cleared (see the module's reset rule)."""
         if self._state not in _LATCHED:
-            return self._refuse(S.IDLE, t, f"reset only leaves fault or estop, state is {self._state.value}")
+            return self._refuse(SafetyState.IDLE, t, f"reset only leaves fault or estop, state is {self._state.value}")
         if self._braking:
-            return self._refuse(S.IDLE, t, "a category-1 stop is still braking the robot to rest: wait for power off")
+            return self._refuse(SafetyState.IDLE, t,
+                                "a category-1 stop is still braking the robot to rest: wait for power off")
         if self._held:
-            cause, message = next(iter(self._held.items()))
-            return self._refuse(S.IDLE, t, f"cause still active: {message}")
+            message = next(iter(self._held.values()))
+            return self._refuse(SafetyState.IDLE, t, f"cause still active: {message}")
         if self._last_violation is not None:
-            return self._refuse(S.IDLE, t, f"limit still broken: {self._last_violation.message}")
+            return self._refuse(SafetyState.IDLE, t, f"limit still broken: {self._last_violation.message}")
         source = self._state
-        self._state = S.IDLE
+        self._state = SafetyState.IDLE
         self.checker.disarm()
-        self._record(SafetyEvent(t, "reset", source, S.IDLE, f"reset after {self._cause}"))
+        self._record(SafetyEvent(t, "reset", source, SafetyState.IDLE, f"reset after {self._cause}"))
         self._cause, self._cause_violation = "", None
         return Decision(True)
 
     # -- per cycle -------------------------------------------------------------------------------
-    def update(self, t: float, dt: float, sliders: Array, speeds: Array, volts: Array, *,
+    def update(self, t: float, dt: float, sliders: Array, velocity: Array, volts: Array, *,
                saturated: npt.NDArray[np.bool_] | None = None, count_step: int = 0,
                reference: Array | None = None, pose_code: int | None = None) -> Violation | None:
         """Check this cycle's values; on a violation fault or e-stop at once. Returns it or None.
 
         Args:
             t: time of the cycle [s]; dt: measured period [s].
-            sliders: measured heights [m]; speeds: estimated speeds [m/s].
+            sliders: measured heights [m]; velocity: estimated slider velocity ṡ [m/s].
             volts: the command [V] (before :meth:`gate`; checked to be finite).
             saturated: the law's saturation flags this cycle (``ControlOutput.saturated``),
                 counted by the ``saturation_time`` limit; None: no slider saturated.
@@ -307,13 +309,13 @@ class Supervisor:
         """
         state = self._state
         if self._braking:
-            return self._update_braking(t, dt, sliders, speeds, volts, count_step)
+            return self._update_braking(t, dt, sliders, velocity, volts, count_step)
         active = state in OUTPUT_STATES
         soft = state in _SOFT_STATES
         if not soft:
             self.checker.disarm()
-        v = self.checker.check(dt, sliders, speeds, volts, count_step, saturated=saturated,
-                               positions_valid=self._homed and state is not S.HOMING, soft=soft,
+        v = self.checker.check(dt, sliders, velocity, volts, count_step, saturated=saturated,
+                               positions_valid=self._homed and state is not SafetyState.HOMING, soft=soft,
                                output_active=active, reference=reference if active else None,
                                pose_code=pose_code)
         self._last_violation = v
@@ -321,24 +323,25 @@ class Supervisor:
             # Unpowered, the platform lands on (and bounces off) its lower stops: nothing to cut,
             # no reason to doubt the encoders. Reset waits until it reads within the tolerance.
             return v
-        if v is not None and (state not in _LATCHED or (v.severity == "estop" and state is S.FAULT)):
-            self._latch(S.ESTOP if v.severity == "estop" else S.FAULT, v.limit, v, t)
+        if v is not None and (state not in _LATCHED or (v.severity == "estop" and state is SafetyState.FAULT)):
+            self._latch(SafetyState.ESTOP if v.severity == "estop" else SafetyState.FAULT, v.limit, v, t)
         return v
 
     def gate(self, volts: Array) -> Array:
         """``volts`` if the output is enabled in the current state, else 0 V (read-only zeros)."""
         return volts if self._braking or self._state in OUTPUT_STATES else self._zeros
 
-    def _update_braking(self, t: float, dt: float, sliders: Array, speeds: Array, volts: Array,
+    def _update_braking(self, t: float, dt: float, sliders: Array, velocity: Array, volts: Array,
                         count_step: int) -> Violation | None:
         """While braking: only the category-0 limits count, and each ends the braking at once."""
-        v = self.checker.check(dt, sliders, speeds, volts, count_step, positions_valid=self._homed, soft=False,
+        v = self.checker.check(dt, sliders, velocity, volts, count_step, positions_valid=self._homed, soft=False,
                                output_active=True, reference=None, pose_code=None)
         if v is not None and v.limit not in CATEGORY_0_CAUSES:
             v = None  # speed, saturation: the braking reference and its time bound deal with them
         self._last_violation = v
         if v is not None:
-            target = S.ESTOP if v.severity == "estop" or self._state is S.ESTOP else S.FAULT
+            estop = v.severity == "estop" or self._state is SafetyState.ESTOP
+            target = SafetyState.ESTOP if estop else SafetyState.FAULT
             self._latch(target, v.limit, v, t, category=0)
         return v
 
@@ -347,7 +350,7 @@ class Supervisor:
         source = self._state
         if target is source:
             return f"already {source.value}"
-        if source in _LATCHED and target is S.IDLE:
+        if source in _LATCHED and target is SafetyState.IDLE:
             return f"leaving {source.value} needs reset() (cause: {self._cause})"
         if target in _LATCHED:
             return f"enter {target.value} through fault() or estop(), not request()"

@@ -1,6 +1,6 @@
 """The braking reference of a category-1 stop: each slider to rest at a fixed deceleration.
 
-From the measured heights s₀ [m] and speeds v₀ [m/s] when the stop begins, slider i follows
+From the measured heights s₀ [m] and velocity v₀ [m/s] when the stop begins, slider i follows
 
     s_i(τ) = s₀ + v₀·τ − ½·sgn(v₀)·a·τ²,  ṡ_i = v₀ − sgn(v₀)·a·τ,  s̈_i = −sgn(v₀)·a
 
@@ -32,7 +32,7 @@ class BrakingSource:
 
     Args:
         sliders: measured slider heights at the start [m].
-        speeds: estimated slider speeds at the start [m/s] (non-finite counts as 0).
+        velocity: estimated slider velocity ṡ at the start [m/s] (non-finite counts as 0).
         deceleration: braking deceleration a [m/s²] (``safety.braking_deceleration``).
         t0: time of the start [s].
 
@@ -42,14 +42,14 @@ class BrakingSource:
 
     name = "braking"
 
-    def __init__(self, sliders: npt.ArrayLike, speeds: npt.ArrayLike, deceleration: float, t0: float) -> None:
+    def __init__(self, sliders: npt.ArrayLike, velocity: npt.ArrayLike, deceleration: float, t0: float) -> None:
         a = float(deceleration)
         if not (math.isfinite(a) and a > 0.0):
             raise TrajectoryError(f"braking deceleration must be finite and > 0 [m/s^2], got {deceleration!r}")
         s0 = np.array(sliders, dtype=np.float64).reshape(3)
         if not np.all(np.isfinite(s0)):
             raise TrajectoryError(f"braking needs finite slider heights [m], got {s0.tolist()}")
-        v0 = np.nan_to_num(np.array(speeds, dtype=np.float64).reshape(3), nan=0.0, posinf=0.0, neginf=0.0)
+        v0 = np.nan_to_num(np.array(velocity, dtype=np.float64).reshape(3), nan=0.0, posinf=0.0, neginf=0.0)
         self._s0, self._v0, self._t0 = s0, v0, float(t0)
         self._dir = np.sign(v0)
         self._stop = np.abs(v0) / a  # [s] per slider
@@ -58,25 +58,25 @@ class BrakingSource:
         """Where each slider comes to rest [m]."""
         self.stop_time = float(self._stop.max())
         """When the last slider is at rest, from t0 [s]."""
-        self._q, self._qd, self._qdd = np.zeros(3), np.zeros(3), np.zeros(3)
-        self._ref = JointReference(self._q, self._qd, self._qdd)
+        self._position, self._velocity, self._acceleration = np.zeros(3), np.zeros(3), np.zeros(3)
+        self._ref = JointReference(self._position, self._velocity, self._acceleration)
         self._done = False
 
     def step(self, t: float, dt: float) -> JointReference:
         """The reference at ``t`` [s] (arrays updated in place, no allocation)."""
         tau = t - self._t0
-        q, qd, qdd = self._q, self._qd, self._qdd
+        position, velocity, acceleration = self._position, self._velocity, self._acceleration
         a = self._a
         for i in range(3):
             ts = self._stop[i]
             if tau < ts:
                 d = self._dir[i]
                 tt = max(tau, 0.0)
-                q[i] = self._s0[i] + self._v0[i] * tt - 0.5 * d * a * tt * tt
-                qd[i] = self._v0[i] - d * a * tt
-                qdd[i] = -d * a
+                position[i] = self._s0[i] + self._v0[i] * tt - 0.5 * d * a * tt * tt
+                velocity[i] = self._v0[i] - d * a * tt
+                acceleration[i] = -d * a
             else:
-                q[i], qd[i], qdd[i] = self.rest[i], 0.0, 0.0
+                position[i], velocity[i], acceleration[i] = self.rest[i], 0.0, 0.0
         self._done = tau >= self.stop_time
         return self._ref
 

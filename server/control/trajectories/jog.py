@@ -51,6 +51,12 @@ def _vector(value: npt.ArrayLike, name: str) -> tuple[float, float, float]:
     return float(arr[0]), float(arr[1]), float(arr[2])
 
 
+_MAX_SPEED = (0.02, math.radians(10), math.radians(10))
+"""Default jog speed bound per axis (heave [m/s], roll [rad/s], pitch [rad/s])."""
+_MAX_ACCEL = (0.2, math.radians(100), math.radians(100))
+"""Default jog acceleration bound per axis [m/s², rad/s², rad/s²]."""
+
+
 class JogLimiter:
     """Rate-limited jogging of the task-space pose reference.
 
@@ -62,9 +68,8 @@ class JogLimiter:
         code: pose check (default :func:`pose_code_function`).
     """
 
-    def __init__(self, params: RobotParams, *, max_speed: npt.ArrayLike = (0.02, math.radians(10), math.radians(10)),
-                 max_accel: npt.ArrayLike = (0.2, math.radians(100), math.radians(100)), timeout: float = 0.25,
-                 code: PoseCode | None = None) -> None:
+    def __init__(self, params: RobotParams, *, max_speed: npt.ArrayLike = _MAX_SPEED,
+                 max_accel: npt.ArrayLike = _MAX_ACCEL, timeout: float = 0.25, code: PoseCode | None = None) -> None:
         self.max_speed = _vector(max_speed, "max_speed")
         self.max_accel = _vector(max_accel, "max_accel")
         if not timeout > 0.0:

@@ -105,9 +105,9 @@ class JointTrajectory:
         u = frac
         h00, h10, h01, h11 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2
         d00, d10, d01, d11 = 6 * u**2 - 6 * u, 3 * u**2 - 4 * u + 1, -6 * u**2 + 6 * u, 3 * u**2 - 2 * u
-        pos = h00 * p0 + h10 * h * v0 + h01 * p1 + h11 * h * v1
-        vel = (d00 * p0 + d01 * p1) / h + d10 * v0 + d11 * v1
-        return JointReference(_ro(pos), _ro(vel), _ro(a0 + u * (a1 - a0)))
+        position = h00 * p0 + h10 * h * v0 + h01 * p1 + h11 * h * v1
+        velocity = (d00 * p0 + d01 * p1) / h + d10 * v0 + d11 * v1
+        return JointReference(_ro(position), _ro(velocity), _ro(a0 + u * (a1 - a0)))
 
 
 def plan(robot: Robot, trajectory: TaskTrajectory, *, period: float | None = None,
@@ -128,7 +128,7 @@ def plan(robot: Robot, trajectory: TaskTrajectory, *, period: float | None = Non
     step = robot.params.control.period if period is None else period
     if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0.0):
         raise TrajectoryError(f"period must be a finite number > 0 [s], got {period!r}")
-    n = int(math.ceil(trajectory.duration / step - 1e-9)) + 1
+    n = math.ceil(trajectory.duration / step - 1e-9) + 1
     samples = trajectory.evaluate(np.arange(n) * step)
     check_workspace(robot, samples)
     try:
@@ -136,21 +136,21 @@ def plan(robot: Robot, trajectory: TaskTrajectory, *, period: float | None = Non
     except KinematicsError as exc:  # pragma: no cover - the workspace check catches these first
         raise TrajectoryError(f"joint conversion failed: {exc}") from exc
     if check_speed:
-        _check_speed(robot, samples, joints.sliders_dot)
-    return JointTrajectory(float(step), samples.t, joints.sliders, joints.sliders_dot,
-                           joints.sliders_ddot, samples)
+        _check_speed(robot, samples, joints.velocity)
+    return JointTrajectory(float(step), samples.t, joints.sliders, joints.velocity,
+                           joints.acceleration, samples)
 
 
-def _check_speed(robot: Robot, samples: TaskSamples, sd: Array) -> None:
+def _check_speed(robot: Robot, samples: TaskSamples, velocity: Array) -> None:
     limit = _slider_speed_limit(robot)
-    over = np.abs(sd) > limit
+    over = np.abs(velocity) > limit
     if over.any():
         k, j = np.argwhere(over)[0]
         p = samples.pose[k]
         raise TrajectoryError(
             f"trajectory too fast at t = {samples.t[k]:.6g} s (pose heave={p[0]:.6g} m, "
             f"roll={math.degrees(p[1]):.4g} deg, pitch={math.degrees(p[2]):.4g} deg): slider {j + 1} "
-            f"speed {abs(sd[k, j]):.4g} m/s exceeds {limit:.4g} m/s (drive.max_speed through the screw lead)",
+            f"speed {abs(velocity[k, j]):.4g} m/s exceeds {limit:.4g} m/s (drive.max_speed through the screw lead)",
             time=float(samples.t[k]), pose=(float(p[0]), float(p[1]), float(p[2])), reason="max_speed")
 
 
@@ -176,5 +176,5 @@ class TrajectorySampler:
         out = kin.joint_samples(self.robot.geometry, ref.pose[None, :], ref.rate[None, :], ref.accel[None, :])
         if not out.valid[0]:
             raise TrajectoryError(f"pose {ref.pose.tolist()} at t = {t:.6g} s cannot be assembled",
-                                  time=float(t), pose=tuple(ref.pose.tolist()), reason="assembly")  # type: ignore[arg-type]
-        return JointReference(out.sliders[0], out.sliders_dot[0], out.sliders_ddot[0])
+                                  time=float(t), pose=tuple(ref.pose.tolist()), reason="assembly")
+        return JointReference(out.sliders[0], out.velocity[0], out.acceleration[0])

@@ -8,7 +8,6 @@ c_a·Δ/T² (c_v = 15/8, c_a = 10/√3 for the quintic), so T = max(c_v·Δ/v_ma
 
 from __future__ import annotations
 
-
 import numpy as np
 import numpy.typing as npt
 
@@ -86,7 +85,7 @@ class PointToPoint(TaskTrajectory):
         self._duration = positive_duration(duration)
         if self._duration < need * (1.0 - 1e-12):
             raise TrajectoryError(f"duration {self._duration:g} s is too short for the limits "
-                                  f"(max_speed={max_speed}, max_accel={max_accel}): needs >= {need:.6g} s")
+                                  f"(max_speed={max_speed!s}, max_accel={max_accel!s}): needs >= {need:.6g} s")
         self._travel = travel
 
     def __repr__(self) -> str:

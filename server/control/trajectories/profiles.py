@@ -27,11 +27,13 @@ PEAK_ACCELERATION: dict[str, float] = {"quintic": 10.0 / math.sqrt(3.0), "septic
 """max |p''(τ)|: quintic at τ = (3 − √3)/6, septic at τ = (5 − √5)/10."""
 
 
-def profile_name(profile: str) -> str:
+def profile_name(profile: str) -> Literal["quintic", "septic"]:
     """Canonical name (``minimum-jerk`` is ``quintic``); ValueError for an unknown one."""
-    if profile not in PROFILES:
-        raise TrajectoryError(f"profile must be one of {', '.join(PROFILES)}, got {profile!r}")
-    return "quintic" if profile == "minimum-jerk" else profile
+    if profile in ("quintic", "minimum-jerk"):
+        return "quintic"
+    if profile == "septic":
+        return "septic"
+    raise TrajectoryError(f"profile must be one of {', '.join(PROFILES)}, got {profile!r}")
 
 
 def blend(tau: Array, profile: str = "quintic") -> tuple[Array, Array, Array]:

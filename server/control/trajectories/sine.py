@@ -93,14 +93,15 @@ class MultiSine(TaskTrajectory):
     def _evaluate(self, t: Array) -> tuple[Array, Array, Array]:
         arg = np.outer(t, self._omega) + self._phase
         sin, cos = np.sin(arg) * self._amp, np.cos(arg) * self._amp
-        s = np.zeros((t.shape[0], 3))
-        sd, sdd = np.zeros_like(s), np.zeros_like(s)
+        # the pose offset, its rates and accels before the envelope w (task space, not sliders)
+        wave = np.zeros((t.shape[0], 3))
+        rates, accels = np.zeros_like(wave), np.zeros_like(wave)
         for k, axis in enumerate(self._axis):
-            s[:, axis] += sin[:, k]
-            sd[:, axis] += self._omega[k] * cos[:, k]
-            sdd[:, axis] -= self._omega[k] ** 2 * sin[:, k]
+            wave[:, axis] += sin[:, k]
+            rates[:, axis] += self._omega[k] * cos[:, k]
+            accels[:, axis] -= self._omega[k] ** 2 * sin[:, k]
         w, dw, ddw = (x[:, None] for x in self._envelope(t))
-        return (self.center + w * s, dw * s + w * sd, ddw * s + 2.0 * dw * sd + w * sdd)
+        return (self.center + w * wave, dw * wave + w * rates, ddw * wave + 2.0 * dw * rates + w * accels)
 
 
 class Sine(MultiSine):

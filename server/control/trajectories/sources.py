@@ -20,8 +20,8 @@ import numpy as np
 import numpy.typing as npt
 
 from server.control.controller import JointReference
-from server.control.trajectories.jog import JogLimiter
 from server.control.trajectories import JointTrajectory
+from server.control.trajectories.jog import JogLimiter
 from server.control.trajectories.profiles import PEAK_ACCELERATION, PEAK_VELOCITY
 from server.errors import TrajectoryError
 from server.model.robot import Robot
@@ -161,7 +161,8 @@ class SliderMove:
     def __init__(self, start: npt.ArrayLike, goal: npt.ArrayLike, t0: float, *, max_speed: float,
                  max_accel: float, min_duration: float = 0.1) -> None:
         if not (max_speed > 0.0 and max_accel > 0.0):
-            raise TrajectoryError(f"max_speed [m/s] and max_accel [m/s^2] must be > 0, got {max_speed!r}, {max_accel!r}")
+            raise TrajectoryError(f"max_speed [m/s] and max_accel [m/s^2] must be > 0, "
+                                  f"got {max_speed!r}, {max_accel!r}")
         self.start = np.array(start, dtype=np.float64).reshape(3)
         self.goal = np.array(goal, dtype=np.float64).reshape(3)
         self.t0 = float(t0)
@@ -221,7 +222,7 @@ class JogSource:
         h, ro, pi = float(p[0]), float(p[1]), float(p[2])
         ik = self.robot.inverse_kinematics(h, ro, pi)
         motion = self.robot.motion_from_task(h, ro, pi, r)
-        return JointReference(_ro(np.array(ik.sliders)), _ro(np.array(motion.sliders_dot)), _ro(np.zeros(3)))
+        return JointReference(_ro(np.array(ik.sliders)), _ro(np.array(motion.velocity)), _ro(np.zeros(3)))
 
     @property
     def done(self) -> bool:
