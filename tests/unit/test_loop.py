@@ -390,7 +390,7 @@ def test_precheck_checks_every_sample_before_the_loop_sees_the_command():
     pre = loop.precheck(cmd)
     assert isinstance(pre, commands.RunTrajectory) and pre.id == 7 and pre.description == "p2p"
     assert isinstance(pre.trajectory, PlannedTrajectory)
-    assert loop._checked[id(pre.trajectory.joint)] is pre.trajectory.joint
+    assert loop.intake.checked(pre.trajectory.joint)
     bad = loop.precheck(commands.RunTrajectory(trajectory=PointToPoint((0.45, 0.0, 0.0), (0.46, 0.0, 0.0), 1.0), id=8))
     assert isinstance(bad, commands.Reject) and bad.id == 8 and "not planned" in bad.reason
     jog = commands.Jog(rates=(0.0, 0.0, 0.0))

@@ -37,7 +37,7 @@ from server.control.link.launcher import LoopProcess
 from server.control.link.options import LoopOptions
 from server.control.link.plan_shm import write_plan
 from server.control.link.sample import Sample
-from server.control.link.shm import DEFAULT_NAME, RingReader, SharedState
+from server.control.link.shm import DEFAULT_NAME, RingReader, SharedState, pid_alive
 from server.control.link.status import LoopStatus
 from server.control.safety.supervisor import SafetyState
 from server.control.trajectories import PointToPoint, plan
@@ -66,18 +66,6 @@ DEAD_AFTER = 0.5
 DEAD_AFTER_PERIODS = 50
 
 
-def _pid_alive(pid: int) -> bool:
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's process: it exists
-        return True
-    return True
-
-
 def running_pid(name: str) -> int | None:
     """The pid of the live loop whose shared state is ``name``, or None (no block, or a dead owner's)."""
     try:
@@ -88,7 +76,7 @@ def running_pid(name: str) -> int | None:
         pid = state.owner_pid
     finally:
         state.close()
-    return pid if _pid_alive(pid) else None
+    return pid if pid_alive(pid) else None
 
 
 def _vector(value: Any, field: str, unit: str) -> tuple[float, float, float]:
@@ -278,7 +266,7 @@ class LoopClient:
         """
         pid = self.state.owner_pid
         age = self.state.loop_age()
-        alive = self.process.is_alive() if self.process is not None else _pid_alive(pid)
+        alive = self.process.is_alive() if self.process is not None else pid_alive(pid)
         if not alive:
             raise LoopDeadError(f"control loop {self.name!r} is dead: its process {pid} is gone (last publish "
                                 f"{age:.3g} s ago); the robot's state is unknown", age=age, pid=pid)

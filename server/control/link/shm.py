@@ -42,8 +42,8 @@ import numpy.typing as npt
 from server.errors import SharedStateError
 
 __all__ = ["DEFAULT_CAPACITY", "DEFAULT_NAME", "ESTOP_CAUSE_BYTES", "ESTOP_DTYPE", "FIELD_UNITS", "HEARTBEAT_DTYPE",
-           "LAYOUT_VERSION", "NAME_RULE", "RECORD_DTYPE",
-           "RingReader", "SharedState", "check_name", "layout_hash"]
+           "LAYOUT_VERSION", "NAME_RULE", "RECORD_DTYPE", "RingReader", "SharedState", "check_name", "layout_hash",
+           "pid_alive"]
 
 DEFAULT_NAME = "prs3_state"
 NAME_RULE = "1 to 30 characters from A-Z, a-z, 0-9 and _"
@@ -163,14 +163,17 @@ def _header_pid(shm: shared_memory.SharedMemory) -> int | None:
     return int(pid) if magic == _MAGIC else None
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (another user's process counts as existing)."""
+    if pid <= 0:
+        return False
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:  # another user's process: it lives
         return True
-    return pid > 0
+    return True
 
 
 class SharedState:
@@ -219,7 +222,7 @@ class SharedState:
                 pass
             else:
                 pid = _header_pid(stale)
-                if pid is not None and pid != os.getpid() and _pid_alive(pid):
+                if pid is not None and pid != os.getpid() and pid_alive(pid):
                     stale.close()
                     raise SharedStateError(f"loop {name!r} already runs as pid {pid}: its shared state is not "
                                            "stale and is not replaced")

@@ -39,7 +39,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-import weakref
 from dataclasses import replace
 from typing import Any
 
@@ -50,23 +49,22 @@ from server.control.cycle import ControlCycle, ControlOutput
 from server.control.homing import HardStopHoming, HomingStatus
 from server.control.link import commands
 from server.control.link.options import LoopOptions
-from server.control.link.plan_shm import PlanChunk, read_plan
+from server.control.link.plan_shm import PlanChunk
 from server.control.link.shm import SharedState
 from server.control.link.status import LoopStatus, MemoryUse, NumbaCounts, StartupReport, TimingReport
 from server.control.registry import available_controllers, create_controller
 from server.control.runtime import handlers
+from server.control.runtime.intake import CommandIntake
 from server.control.runtime.realtime import numba_cache_counts, resident_memory
 from server.control.runtime.timing import PeriodicTimer, TimingStats
 from server.control.safety.limits import Limits
-from server.control.safety.plan_check import check_plan_grid, check_plan_samples
 from server.control.safety.supervisor import OUTPUT_STATES, SafetyEvent, SafetyState, Supervisor
-from server.control.trajectories import JointTrajectory, plan
+from server.control.trajectories import JointTrajectory
 from server.control.trajectories.braking import BrakingSource
 from server.control.trajectories.jog import JogLimiter, pose_code_function
 from server.control.trajectories.sources import (
     HoldSource,
     JogSource,
-    PlannedTrajectory,
     PlaybackSource,
     ReferenceSource,
     SliderGoal,
@@ -126,8 +124,8 @@ class ControlLoop:
         self._braking: _Braking | None = None
         self.registry = available_controllers(o.controller_files)
         self.controller_names = list(self.registry)
-        self._checked: weakref.WeakValueDictionary[int, JointTrajectory] = weakref.WeakValueDictionary()
-        """Plans that :meth:`precheck` checked in this process, by id (a sender cannot mark one)."""
+        self.intake = CommandIntake(self)
+        """Checks of plans and gain changes, off the loop's thread (the command server's plans thread)."""
         controller = create_controller(o.controller, self.model, params, o.gains, files=o.controller_files,
                                        period=self.period)
         self.cycle = ControlCycle(robot, controller)
@@ -593,9 +591,8 @@ class ControlLoop:
 
     def start_playback(self, trajectory: Any, description: str = "") -> str | None:
         """Play a planned trajectory from now (None), or say why not (plan, start gap, state)."""
-        joint = self._joint_of(trajectory)
-        prechecked = self._checked.get(id(joint)) is joint
-        why = ("" if prechecked else self.check_plan(joint)) or self.check_start(joint)
+        joint = self.intake.joint_of(trajectory)
+        why = ("" if self.intake.checked(joint) else self.check_plan(joint)) or self.check_start(joint)
         if why:
             return why
         decision = self.supervisor.request(SafetyState.RUNNING, t=self.t, reason=f"trajectory {description}".strip())
@@ -605,70 +602,8 @@ class ControlLoop:
         return None
 
     def precheck(self, item: Any, *, plan_here: bool = False) -> Any:
-        """The long part of a trajectory command, done before it reaches the loop's thread.
-
-        Called by the command server's plans thread (:attr:`CommandServer.precheck`). A
-        plan in shared memory (``RunTrajectory.plan``) is copied into this process and every
-        sample checked there, chunk by chunk (:func:`~server.control.link.plan_shm.read_plan`
-        with :meth:`check_plan`: grid, finite numbers, soft stroke, slider speed; a 10-minute
-        plan takes tens of ms, longer than the hardware watchdog allows a period), and the
-        command comes back carrying the checked copy. A slider-space goal comes back as the
-        trajectory the handler plays. The loop then checks only what depends on the moment
-        (state, start next to the current reference). A task trajectory that is not planned
-        yet is refused: planning a long one takes seconds of CPU, and the command threads run
-        at a real-time priority on the loop's CPU, where that much would have the kernel
-        throttle every real-time thread on it, the loop included (``sched_rt_runtime_us``).
-        :meth:`LoopClient.run_trajectory` plans on the front end (``plan_here``: plan it on
-        this thread, for in-process use by :meth:`submit`). A gain change is judged against the
-        stability bound here (a refusal searches the largest safe value: about a millisecond);
-        the handler then applies it with the bounded-time check. Other commands pass unchanged.
-        Returns the command or a Reject.
-        """
-        if isinstance(item, commands.SetGains):
-            try:  # the stability bound's refusal searches the largest safe value: ~1 ms, not here in a period
-                self.cycle.controller.check_gains(item.as_dict())
-            except Prs3Error as exc:
-                return commands.Reject(item.id, item.kind, str(exc))
-            return item
-        if not isinstance(item, commands.RunTrajectory):
-            return item
-        checked = commands.check(item)
-        if isinstance(checked, commands.Reject):
-            return checked
-        if item.goal is not None:
-            return replace(item, trajectory=item.goal, goal=None)
-        if item.plan:
-            try:
-                joint = read_plan(item.plan, check=self.check_plan)
-            except Prs3Error as exc:
-                return commands.Reject(item.id, item.kind, str(exc))
-            self._checked[id(joint)] = joint
-            return replace(item, trajectory=PlannedTrajectory(joint, item.description), plan="")
-        if isinstance(item.trajectory, SliderGoal):
-            return checked
-        if not plan_here and not isinstance(item.trajectory, (PlannedTrajectory, JointTrajectory)):
-            return commands.Reject(item.id, item.kind,
-                                   f"trajectory {type(item.trajectory).__name__} is not planned: the loop takes "
-                                   "planned trajectories only (LoopClient.run_trajectory plans and checks one on the "
-                                   "front end, then sends it)")
-        try:
-            joint = self._joint_of(item.trajectory)
-        except Prs3Error as exc:  # TrajectoryError names time, pose and limit
-            return commands.Reject(item.id, item.kind, str(exc))
-        except Exception as exc:  # an in-process object that is no trajectory: refused, not raised
-            return commands.Reject(item.id, item.kind, f"trajectory could not be planned: {type(exc).__name__}: {exc}")
-        why = self.check_plan(joint)
-        if why:
-            return commands.Reject(item.id, item.kind, why)
-        self._checked[id(joint)] = joint
-        return replace(item, trajectory=PlannedTrajectory(joint, item.description))
-
-    def _joint_of(self, traj: Any) -> JointTrajectory:
-        if isinstance(traj, PlannedTrajectory):
-            return traj.joint
-        if isinstance(traj, JointTrajectory):
-            return traj
-        return plan(self.robot, traj, period=self.period)  # TrajectoryError names time, pose and limit
+        """The long part of a command, off the loop's thread (:meth:`CommandIntake.precheck`)."""
+        return self.intake.precheck(item, plan_here=plan_here)
 
     def start_slider_move(self, goal: SliderGoal, description: str) -> str | None:
         lo, hi = self.limits.soft_stroke
@@ -686,11 +621,8 @@ class ControlLoop:
         return None
 
     def check_plan(self, joint: JointTrajectory | PlanChunk) -> str:
-        """A planned trajectory the loop may play: its grid, and every sample
-        (:func:`~server.control.safety.plan_check.check_plan_samples`: finite, soft stroke,
-        slider speed and acceleration, derivatives consistent with the positions)."""
-        return check_plan_grid(joint.period, self.period) or check_plan_samples(
-            joint.position, joint.velocity, joint.acceleration, period=self.period, limits=self.limits)
+        """A planned trajectory the loop may play (:meth:`CommandIntake.check_plan`)."""
+        return self.intake.check_plan(joint)
 
     def check_start(self, joint: JointTrajectory) -> str:
         """The trajectory starts at the current reference (within the tolerance)."""

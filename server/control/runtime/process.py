@@ -173,7 +173,7 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
     server.state = shm  # an EStop frame writes the block's e-stop word at once
     shm.prefault()
     loop = ControlLoop(robot, hw, options, shm=shm, commands=server, model=model)
-    server.precheck = loop.precheck  # plans copied and checked on the server's plans thread
+    server.precheck = loop.intake.precheck  # plans copied and checked on the server's plans thread
     server.slow_types = (commands.RunTrajectory, commands.SetGains)  # gains: the stability check
     signal.signal(signal.SIGTERM, loop.request_stop)
     signal.signal(signal.SIGINT, loop.request_stop)
