@@ -253,7 +253,7 @@ def _back_to_ready(loop: ControlLoop) -> None:
         loop.run_for(1)
 
 
-def _answer_hostile(loop: ControlLoop, cls: type[Command], field: str, value: object) -> None:
+def _answer_hostile(loop: ControlLoop, cls: type[Command], field: str, value: object) -> object:
     cmd = _forged(cls, field, value)
     checked = check(cmd)
     if isinstance(checked, Reject):
@@ -264,6 +264,7 @@ def _answer_hostile(loop: ControlLoop, cls: type[Command], field: str, value: ob
     if isinstance(reply, Reject):
         assert isinstance(reply.reason, str) and isinstance(reply.id, int) and -(1 << 63) <= reply.id < 1 << 63
     loop.run_for(1)
+    return reply
 
 
 @pytest.mark.parametrize("start", ["idle", "ready"])
@@ -289,7 +290,8 @@ VALUES = st.recursive(
 @given(st.sampled_from(FIELDS), VALUES)
 def test_generated_field_values_never_raise_out_of_the_loop(target, value):
     """Generated values of any type and nesting in any field of any command: always an answer, never an exception."""
-    _answer_hostile(LOOP, *target, value)
+    reply = _answer_hostile(LOOP, *target, value)
+    assert isinstance(reply, (Ack, Reject, StatusReply))
     if LOOP.supervisor.state in (SafetyState.ESTOP, SafetyState.FAULT):
         LOOP.submit(commands.InjectFault(fault="none"))
         LOOP.submit(commands.Reset())

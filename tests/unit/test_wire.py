@@ -24,6 +24,9 @@ from server.control.link.wire import (
 from server.control.trajectories.sources import SliderGoal
 from server.errors import CommandError, WireError
 
+C_TYPES = (commands.Command,)
+R_TYPES = (commands.Ack, commands.Reject, commands.StatusReply)
+
 SETTINGS = settings(derandomize=True, max_examples=300, deadline=None)
 
 EXAMPLES = [
@@ -83,12 +86,13 @@ def test_replies_round_trip_and_reasons_are_cut_with_a_marker():
 @SETTINGS
 @given(st.binary(max_size=600))
 def test_random_bytes_decode_to_a_command_or_a_wire_error(data):
-    """Arbitrary payloads never raise anything but WireError."""
-    try:
-        COMMAND_CODEC.decode(data)
-        REPLY_CODEC.decode(data)
-    except WireError:
-        pass
+    """Arbitrary payloads decode to a command / a reply or raise WireError, never anything else."""
+    for codec, kinds in ((COMMAND_CODEC, C_TYPES), (REPLY_CODEC, R_TYPES)):
+        try:
+            decoded = codec.decode(data)
+        except WireError:
+            continue
+        assert isinstance(decoded, kinds), decoded
 
 
 @SETTINGS

@@ -305,8 +305,7 @@ class ControlLoop:
         c5 = clock()
         self._heartbeat_check(t)
         if self.commands is not None:
-            self.commands.drain(self.handle, **({"prevalidated": (commands.SetGains,)}
-                                                if hasattr(self.commands, "path") else {}))
+            self.commands.drain(self.handle)
         c6 = clock()
         tm = self.timing
         tm.cycles += 1
