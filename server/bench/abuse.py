@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from server.errors import ConfigError, SafetyError
+from server.errors import ConfigError
 from server.model import Robot
 
 __all__ = ["PATTERNS", "report", "run"]
@@ -256,27 +256,6 @@ _PLANS: dict[str, Any] = {}
 """The 5-minute plan of the ``plans`` pattern, planned once per process."""
 
 
-def _ready_at_home(client: Any) -> None:
-    """From whatever state: reset (a category-1 stop brakes first), home if needed, enable, move home."""
-    from server.control.safety.supervisor import SafetyState
-
-    deadline = time.monotonic() + 20.0
-    while client.safety_state() in (SafetyState.FAULT, SafetyState.ESTOP):
-        if client.reset().accepted:
-            break
-        if time.monotonic() > deadline:
-            raise SafetyError(f"the loop could not be reset: {client.status().cause}")
-        time.sleep(0.1)
-    if client.safety_state() is SafetyState.IDLE:
-        if not client.status().homed:
-            client.home()
-        client.enable()
-    if client.safety_state() is SafetyState.RUNNING:
-        client.stop_motion()
-    client.move_sliders(client.robot.home.sliders, duration=0.5, max_speed=0.1)
-    client.wait_state("ready", 20)
-
-
 def _figures(records: np.ndarray, period: float) -> dict[str, float]:
     from server.control.safety.supervisor import SafetyState
 
@@ -290,12 +269,14 @@ def _figures(records: np.ndarray, period: float) -> dict[str, float]:
             "lost_records": 0}
 
 
-def _pattern(client: Any, name: str, seconds: float) -> dict[str, Any]:
-    """Run one pattern for ``seconds``, then an e-stop under it; the figures."""
+def _pattern(client: Any, name: str, seconds: float, *, first: bool = False) -> dict[str, Any]:
+    """Run one pattern for ``seconds``, then an e-stop under it; the figures (``first``: the loop was
+    just started, the platform rests parked)."""
+    from server.bench.loop import ready_at_home
     from server.control.link.channel import socket_path
     from server.control.safety.supervisor import SafetyState
 
-    _ready_at_home(client)
+    ready_at_home(client, parked=first)
     stop = threading.Event()
     abuser = _Abuser(client, str(socket_path(client.name)), stop)
     abuser.prepare(name)
@@ -346,7 +327,7 @@ def run(robot: Robot, *, seconds: float = 5.0, rounds: int = 1) -> dict[str, Any
         for k in range(rounds):
             order = PATTERNS[k % len(PATTERNS):] + PATTERNS[:k % len(PATTERNS)]
             for name in order:
-                per[name].append(_pattern(client, name, seconds))
+                per[name].append(_pattern(client, name, seconds, first=k == 0 and name == order[0]))
         status = client.status()
     finally:
         client.stop()

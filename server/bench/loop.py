@@ -167,23 +167,47 @@ class _Phase:
         return out
 
 
-def _to_ready(client: Any, attempts: int = 3) -> list[str]:
-    """Reset if latched, home at the parked pose, enable, slider move to home; retried when a
-    limit trips on the way (a long VM stall mid-move). The causes of those trips."""
+def ready_at_home(client: Any, *, parked: bool = False) -> None:
+    """From whatever state to ready at the home pose: reset (a category-1 stop brakes first),
+    home if the homing was lost, enable, slider move to home.
+
+    Args:
+        parked: the platform is known to rest on its lower stops (a loop just started on the
+            virtual robot): home at that known pose. Otherwise a lost homing is redone at the
+            hard stops, since holding brakes keep a stopped platform wherever it stopped.
+    """
     from server.control.safety.supervisor import SafetyState
 
-    causes: list[str] = []
-    for _ in range(attempts):
-        if client.safety_state() in (SafetyState.FAULT, SafetyState.ESTOP):
-            time.sleep(1.5)  # 0 V: the platform sinks onto its stops, where homing expects it
-            client.reset()
-        client.home()
+    deadline = time.monotonic() + 20.0
+    while client.safety_state() in (SafetyState.FAULT, SafetyState.ESTOP):
+        if client.reset().accepted:
+            break
+        if time.monotonic() > deadline:
+            raise SafetyError(f"the loop could not be reset: {client.status().cause}")
+        time.sleep(0.1)
+    if client.safety_state() is SafetyState.IDLE:
+        if not client.status().homed:
+            if parked:
+                client.home()
+            else:
+                client.home("hard_stop")
+                client.wait_state("idle", 60)
         client.enable()
-        client.move_sliders(client.robot.home.sliders, duration=0.5, max_speed=0.1)
+    if client.safety_state() is SafetyState.RUNNING:
+        client.stop_motion()
+    client.move_sliders(client.robot.home.sliders, duration=0.5, max_speed=0.1)
+    client.wait_state("ready", 20)
+
+
+def _to_ready(client: Any, attempts: int = 3, *, parked: bool = False) -> list[str]:
+    """:func:`ready_at_home`, retried when a limit trips on the way (a long VM stall mid-move).
+    The causes of those trips."""
+    causes: list[str] = []
+    for k in range(attempts):
         try:
-            client.wait_state("ready", 20)
+            ready_at_home(client, parked=parked and k == 0)
             return causes
-        except TimeoutError:
+        except (TimeoutError, SafetyError):
             causes.append(client.status().cause)
     raise SafetyError(f"the loop did not reach ready at home: {', '.join(causes)}")
 
@@ -252,7 +276,7 @@ def _loop_round(robot: Robot, seconds: float, order: tuple[str, str], quiet: _Ph
         pid = client.state.owner_pid
         out["front_end_cpus"] = _pin_front_end(pid)
         out["loop_cpus"] = sorted(os.sched_getaffinity(pid))
-        out.setdefault("setup_faults", []).extend(_to_ready(client))
+        out.setdefault("setup_faults", []).extend(_to_ready(client, parked=True))
         loop_cpu = max(out["loop_cpus"])
         rss = [resident_memory(pid)["rss"]]
         mem: dict[str, float] = {"rss_start_mb": rss[0]}
