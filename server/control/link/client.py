@@ -33,7 +33,7 @@ import numpy.typing as npt
 from server.control.link import commands
 from server.control.link.channel import CommandClient
 from server.control.link.commands import EStop, InjectFault, StatusQuery, StatusReply
-from server.control.link.launcher import LoopProcess
+from server.control.link.launcher import LoopProcess, StartupProgress
 from server.control.link.options import LoopOptions
 from server.control.link.plan_shm import write_plan
 from server.control.link.sample import Sample
@@ -154,13 +154,16 @@ class LoopClient:
     # -- lifetime ----------------------------------------------------------------------------
     @classmethod
     def start(cls, options: LoopOptions | None = None, *, robot: Robot | None = None,
-              startup_timeout: float = 120.0, **client_options: Any) -> LoopClient:
+              startup_timeout: float = 120.0, on_progress: Callable[[StartupProgress], None] | None = None,
+              **client_options: Any) -> LoopClient:
         """Start the loop process (:class:`~server.control.link.launcher.LoopProcess`) and attach
         to it as its operator.
 
         One loop per name: refused while a loop of that name lives. If anything fails after
         the spawn (the robot file, the client), the process is stopped (SIGTERM, then SIGKILL)
-        before the error goes on: a failed start leaves no process behind.
+        before the error goes on: a failed start leaves no process behind. ``on_progress`` gets
+        the process's start-up steps (:class:`~server.control.link.launcher.StartupProgress`)
+        while this call waits (the first start on a fresh install compiles the kernels).
 
         Raises:
             ConfigError: the robot file or the options are refused (key, unit and bound named),
@@ -179,7 +182,7 @@ class LoopClient:
             robot = load_robot(options.robot_file)
         if robot is not None:
             options.check_robot(robot.params)
-        process = LoopProcess(options, startup_timeout=startup_timeout)
+        process = LoopProcess(options, startup_timeout=startup_timeout, on_progress=on_progress)
         try:
             return cls(options.name, robot=robot, process=process, **{"role": "operator", **client_options})
         except BaseException:

@@ -39,6 +39,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -162,16 +163,28 @@ class ControlLoop:
             self.hw.configure()
         self.hw.read(0.0, self.period)
 
-    def warm_up(self) -> None:
+    def warm_up_steps(self) -> int:
+        """How many steps :meth:`warm_up` reports: one per registered law, then braking, the
+        workspace check and the jog path."""
+        return len(self.registry) + 3
+
+    def warm_up(self, progress: Callable[[str, str], None] | None = None) -> None:
         """Run every registered law, the workspace check and the jog path once at the home pose,
         so that no compilation or cache load (numba) or first-call cost lands inside a
-        real-time period later (the process test checks that none happens in a session)."""
+        real-time period later (the process test checks that none happens in a session).
+
+        Args:
+            progress: called as ``progress(stage, message)`` before each of the
+                :meth:`warm_up_steps` steps (the start-up report of the loop process).
+        """
+        say = progress if progress is not None else (lambda stage, message: None)
 
         home = np.asarray(self.robot.home.sliders)
         cycle = ControlCycle(self.robot, self.cycle.controller)
         cycle.reset(home)
         ref = JointReference.hold(home)
-        for cls in self.registry.values():
+        for name, cls in self.registry.items():
+            say("law", f"preparing the {name} law")
             try:
                 law = create_controller(cls, self.model, self.robot.params, period=self.period)
             except Prs3Error:  # a plug-in that cannot be built with defaults: built on demand
@@ -179,10 +192,13 @@ class ControlLoop:
             cycle.controller = law
             law.reset()
             cycle.step(0.0, self.period, home, ref)
+        say("braking", "preparing the braking reference")
         self._fallback.reset(home)
         self._fallback.step(0.0, self.period, home, BrakingSource(home, (0.01, -0.01, 0.0), 1.0, 0.0).step(
             self.period, self.period))
+        say("workspace", "preparing the workspace check")
         self._code(*self.robot.params.workspace.heave_range[:1], 0.0, 0.0)
+        say("jog", "preparing the jog path")
         # the jog path (IK + the exact velocity problem at the jogged pose) once, at home
         fk = self.robot.forward_kinematics(home)
         jog = JogSource(self.robot, JogLimiter(self.robot.params), (fk.heave, fk.roll, fk.pitch))

@@ -11,15 +11,19 @@ SIGTERM/SIGINT.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import pickle
 import signal
 import sys
+import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 from server.control.link import commands
+from server.control.link.launcher import READY_LINE, StartupProgress
 from server.control.link.options import LoopOptions
 from server.control.link.shm import SharedState
 from server.control.runtime.guardian import start_guardian
@@ -41,31 +45,77 @@ __all__ = ["main", "serve"]
 log = logging.getLogger("prs3.loop")
 
 class _ReadyPipe:
-    """``set()`` writes one byte to the starter's pipe and closes it."""
+    """The start-up pipe to the starter (:class:`~server.control.link.launcher.LoopProcess`):
+    progress lines while the process builds, then :data:`READY_LINE`, then closed.
 
-    def __init__(self, fd: int) -> None:
+    Each line is one ``write`` shorter than PIPE_BUF, so the cache-priming fork (which inherits
+    the descriptor) and this process can both report without tearing each other's lines. While
+    a step runs, a thread repeats it every ``tick`` seconds with the number of kernels compiled
+    so far (the first start spends most of a minute compiling inside one step).
+    """
+
+    def __init__(self, fd: int, *, tick: float = 1.0) -> None:
         self.fd = fd
+        self.done = 0
+        self.total = 1
+        self.tick = tick
+        self._last: tuple[str, str] | None = None
+        self._ticker_pid = 0
+        self._finished = threading.Event()
+
+    def _write(self, stage: str, message: str, done: int) -> None:
+        if self.fd >= 0:
+            step = StartupProgress(stage, min(done, self.total), self.total, message, numba_cache_counts()[1])
+            with contextlib.suppress(OSError):  # a starter that has gone: the loop starts anyway
+                os.write(self.fd, step.encode())
+
+    def _repeat(self) -> None:
+        while not self._finished.wait(self.tick):
+            last, done = self._last, self.done - 1
+            if last is not None:
+                self._write(*last, done)
+
+    def progress(self, stage: str, message: str, *, total: int | None = None) -> None:
+        """Report the start of one more step (``total``: the number of steps, once known)."""
+        if total is not None:
+            self.total = max(total, 1)
+        self._write(stage, message, self.done)
+        self._last = (stage, message)
+        self.done += 1
+        if self._ticker_pid != os.getpid():  # one ticker per process (a fork has none of its parent's)
+            self._ticker_pid = os.getpid()
+            threading.Thread(target=self._repeat, name="startup-progress", daemon=True).start()
 
     def set(self) -> None:
+        self._finished.set()
         if self.fd >= 0:
-            os.write(self.fd, b"1")
+            with contextlib.suppress(OSError):
+                os.write(self.fd, READY_LINE)
             os.close(self.fd)
             self.fd = -1
 
 
-def _warm(options: LoopOptions, *, open_hardware: bool) -> ControlLoop:
+def _no_report(stage: str, message: str, *, total: int | None = None) -> None:
+    """The start-up report of a process nobody waits for."""
+
+
+_START_STEPS = 4
+"""Start-up steps besides the loop's warm-up: the robot file, the plant, the loop, real-time."""
+
+
+def _warm(options: LoopOptions, *, open_hardware: bool, report: Callable[..., None] = _no_report) -> ControlLoop:
     """Build the loop and run each of its code paths once (every law, FK, workspace, plant)."""
-    robot, hw, model = _build(options)
+    robot, hw, model = _build(options, report=report)
     loop = ControlLoop(robot, hw, options, model=model)
     if open_hardware:
         loop.start()
-    loop.warm_up()
+    loop.warm_up(report)
     if open_hardware:
         loop.step(0.0, loop.period)
     return loop
 
 
-def _prime_cache(options: LoopOptions, backend: str) -> None:
+def _prime_cache(options: LoopOptions, backend: str, report: Callable[..., None] = _no_report) -> None:
     """Warm numba's disk cache in a forked child (see :attr:`LoopOptions.prime_cache`).
 
     Forked before this process has built anything, so the child shares the imported modules
@@ -80,7 +130,7 @@ def _prime_cache(options: LoopOptions, backend: str) -> None:
         code = 1
         try:
             sim = backend != "comedi"
-            _warm(options, open_hardware=sim)
+            _warm(options, open_hardware=sim, report=report)
             code = 0 if numba_cache_counts()[1] == 0 else 3
         except BaseException:  # the parent builds again and reports the error
             code = 2
@@ -95,17 +145,21 @@ def _prime_cache(options: LoopOptions, backend: str) -> None:
         log.warning("numba cache priming process exited with %d; the loop builds on its own", code)
 
 
-def _build(options: LoopOptions, *, card: str | None = None) -> tuple[Robot, HardwareInterface, Any]:
+def _build(options: LoopOptions, *, card: str | None = None,
+           report: Callable[..., None] = _no_report) -> tuple[Robot, HardwareInterface, Any]:
     """Robot, backend and model of ``options``; ``card``: the sim backend's shared card block."""
     from server.io.homing import parked_sliders as parked
     from server.model import load_robot
 
+    report("robot", "loading the robot model (kinematics)")
     robot = load_robot(options.robot_file)
     model = None
     if options.model_file:
         from server.model.model_file import load_model
 
         model = load_model(options.model_file, robot.params).dynamic_model(robot.params)
+    report("plant", "opening the Comedi cards" if robot.params.hardware.backend == "comedi"
+           else "building the virtual robot (dynamics and simulator)")
     if robot.params.hardware.backend == "comedi":
         from server.io.comedi import ComediHardware
 
@@ -152,6 +206,7 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
         ready: an event set once the shared state and the command socket exist.
     """
     from server.control.link.channel import CommandServer
+    from server.control.registry import available_controllers
     from server.control.runtime.realtime import configure_realtime
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -159,9 +214,15 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
 
     _refuse_if_running(options.name)  # before anything is created: never touch a live loop's block or socket
     params = load_params(options.robot_file)  # a bad robot file is one error line, before anything else
+    if ready is not None:  # the number of steps is known before the first: the laws are counted, not built
+        ready.total = _START_STEPS + len(available_controllers(options.controller_files)) + 3
     if options.prime_cache:
-        _prime_cache(options, params.hardware.backend)
-    robot, hw, model = _build(options, card=card_name(options.name))
+        # the fork compiles and reports; this process then loads the kernels from the cache
+        _prime_cache(options, params.hardware.backend, ready.progress if ready is not None else _no_report)
+        if ready is not None:
+            ready.done = ready.total - 2  # the fork's steps; the loop and real-time remain
+    report = ready.progress if ready is not None and not options.prime_cache else _no_report
+    robot, hw, model = _build(options, card=card_name(options.name), report=report)
     # The socket first: it refuses to start while a loop of this name answers on it, before
     # the shared block of that loop is touched.
     server = CommandServer(options.name)
@@ -172,6 +233,8 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
         raise
     server.state = shm  # an EStop frame writes the block's e-stop word at once
     shm.prefault()
+    if ready is not None:
+        ready.progress("loop", "starting the control loop")
     loop = ControlLoop(robot, hw, options, shm=shm, commands=server, model=model)
     server.precheck = loop.intake.precheck  # plans copied and checked on the server's plans thread
     server.slow_types = (commands.RunTrajectory, commands.SetGains)  # gains: the stability check
@@ -184,7 +247,7 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
         # this process dies (server.control.runtime.guardian).
         guardian = start_guardian(backend=params.hardware.backend, robot_file=options.robot_file,
                                   card=card_name(options.name))
-        loop.warm_up()
+        loop.warm_up(report)
         released = release_code_pages()  # start-up's code (LLVM linking the kernels) leaves
         loop.warm_up()
         loop.step(0.0, loop.period)  # warm every path once (again) before the deadlines start
@@ -197,10 +260,13 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
         (log.warning if compiled else log.info)(
             "numba: %d kernel(s) loaded from the disk cache, %d compiled in this process; resident %.1f MB",
             hits, compiled, loop.startup["rss_mb_warm"])
+        if ready is not None:
+            ready.progress("realtime", "real-time settings and the guardian")
         if options.realtime:
-            report = configure_realtime(priority=options.priority, cpu=options.cpu)
-            if not report.fifo:
-                log.warning("real-time scheduling refused: the period will jitter more (%s)", "; ".join(report.notes))
+            settings = configure_realtime(priority=options.priority, cpu=options.cpu)
+            if not settings.fifo:
+                log.warning("real-time scheduling refused: the period will jitter more (%s)",
+                            "; ".join(settings.notes))
             else:
                 helpers = max(1, options.priority - 1)
                 if server.set_thread_policy(helpers, os.sched_getaffinity(0)):
