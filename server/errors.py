@@ -17,14 +17,18 @@ __all__ = [
     "InputTypeError",
     "InvalidGain",
     "KinematicsError",
+    "LeaseError",
     "LoopDeadError",
     "NotFoundError",
+    "NotReadyError",
     "Prs3Error",
     "RoleError",
     "RunFileError",
     "SafetyError",
+    "SceneError",
     "SharedStateError",
     "SingularityError",
+    "TokenFileError",
     "TrajectoryError",
     "UnreachableError",
     "WireError",
@@ -153,3 +157,25 @@ class NotFoundError(Prs3Error, KeyError):
 
     def __str__(self) -> str:  # KeyError's own str() quotes its message
         return str(self.args[0]) if self.args else ""
+
+
+class TokenFileError(Prs3Error, PermissionError):
+    """The console's operator-token file cannot be created or read, or others may read it (path and mode named)."""
+
+
+class LeaseError(Prs3Error, PermissionError):
+    """Another operator holds the console's control lease (``holder``, ``name``, ``since`` [s, Unix time])."""
+
+    def __init__(self, message: str, *, holder: str = "", name: str = "", since: float = 0.0) -> None:
+        super().__init__(message)
+        self.holder = holder
+        self.name = name
+        self.since = since
+
+
+class NotReadyError(Prs3Error, RuntimeError):
+    """The console's control loop is not up (starting, failed or stopping): what it is doing is named."""
+
+
+class SceneError(Prs3Error, RuntimeError):
+    """The console's 3D view was used before ``start()`` (or after ``stop()``), or started twice."""

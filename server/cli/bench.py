@@ -15,6 +15,7 @@ __all__ = ["register"]
 # run(robot, **options) -> dict and report(dict) -> str.
 BENCHMARKS: dict[str, str] = {
     "abuse": "the loop's jitter, late periods and e-stop latency under hostile front ends, against a quiet one",
+    "console": "the console's sample-to-browser latency and frame rates, the loop with and without its viewers",
     "control": "one full control step per law (FK, velocities, model, law, volts)",
     "kinematics": "warm FK, single IK, batched IK throughput",
     "loop": "control process jitter, overruns, compute and memory; bare timer loop alongside",
@@ -34,7 +35,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seconds", type=float, default=None, help="duration for time-based benchmarks [s]")
     p.add_argument("--rounds", type=int, default=None,
                    help="loop: let the bare timer loop and the two loop phases take turns in this many rounds; "
-                        "abuse: run every pattern this many times, order rotating")
+                        "abuse: run every pattern this many times, order rotating; "
+                        "console: let turns with 0 and with --viewers viewers alternate in this many rounds")
+    p.add_argument("--viewers", type=int, default=None,
+                   help="console: WebSocket clients of the stream in a loaded turn, besides the browser (default 10)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.set_defaults(func=_run)
 
@@ -61,16 +65,27 @@ def _run(args: argparse.Namespace) -> int:
             print(f"prs3 bench: {problem}", file=sys.stderr)
             return 2
     robot = load_robot(args.robot)
-    options = {} if args.seconds is None else {"seconds": args.seconds}
+    options: dict[str, object] = {} if args.seconds is None else {"seconds": args.seconds}
+    if args.viewers is not None:
+        if args.name != "console":
+            print(f"prs3 bench: --viewers applies to the console benchmark, not {args.name!r}", file=sys.stderr)
+            return 2
+        if not 1 <= args.viewers <= 100:
+            print(f"prs3 bench: --viewers = {args.viewers} must be an integer in [1, 100]", file=sys.stderr)
+            return 2
+        options["viewers"] = args.viewers
+    if args.name == "console":
+        options["robot_file"] = args.robot
     if args.rounds is not None:
-        if args.name not in ("abuse", "loop"):
-            print(f"prs3 bench: --rounds applies to the abuse and loop benchmarks, not {args.name!r}", file=sys.stderr)
+        if args.name not in ("abuse", "console", "loop"):
+            print(f"prs3 bench: --rounds applies to the abuse, console and loop benchmarks, not {args.name!r}",
+                  file=sys.stderr)
             return 2
         if not 1 <= args.rounds <= 100:
             print(f"prs3 bench: --rounds = {args.rounds} must be an integer in [1, 100]", file=sys.stderr)
             return 2
         seconds = args.seconds if args.seconds is not None else _seconds_default(args.name) or 0.0
-        if args.name == "loop" and seconds / args.rounds < _SECONDS[0]:
+        if args.name in ("console", "loop") and seconds / args.rounds < _SECONDS[0]:
             print(f"prs3 bench: --seconds / --rounds = {seconds / args.rounds:g} [s] must be >= {_SECONDS[0]:g} "
                   "(each condition's turn)", file=sys.stderr)
             return 2

@@ -9,7 +9,6 @@ enforces).
 from __future__ import annotations
 
 import argparse
-import math
 
 from server.cli._common import (
     ARGUMENT_ERROR,
@@ -65,24 +64,8 @@ def _text(rows: list[dict], period: float) -> str:
     return "\n".join(lines).rstrip()
 
 
-def _stability(cls, robot, period: float) -> dict | None:
-    """The stability bound of each gain of ``cls`` at ``period`` (None: a law not modelled)."""
-    from server.control import stability
-
-    if not stability.supported(cls):
-        return None
-    plant = stability.joint_plant(robot.params)
-    verdict = stability.stable(cls, None, period, plant)
-    bounds = {}
-    for spec in cls.gain_specs:
-        bound = stability.largest_safe(cls, spec.name, None, period, plant)
-        bounds[spec.name] = None if math.isinf(bound) else bound
-    return {"period": period, "margin": verdict.margin, "mass_range": list(plant.mass_range),
-            "defaults_stable": verdict.stable, "spectral_radius": verdict.spectral_radius, "bounds": bounds}
-
-
 def _run(args: argparse.Namespace) -> int:
-    from server.control import available_controllers
+    from server.control.registry import describe_controllers
     from server.model.params import PERIOD_RANGE
 
     problem = check_number("--period", args.period, "s", *PERIOD_RANGE)
@@ -90,17 +73,7 @@ def _run(args: argparse.Namespace) -> int:
         return fail(problem, as_json=args.json, reason="argument", code=ARGUMENT_ERROR)
     robot = load_robot_arg(args)
     period = robot.params.control.period if args.period is None else float(args.period)
-    registry = available_controllers(args.controller_file)
-    rows = []
-    for cls in registry.values():
-        d = cls.describe()
-        d["source"] = cls.__module__
-        info = _stability(cls, robot, period)
-        d["stability"] = info
-        for g in d["gains"]:
-            bound = None if info is None else info["bounds"][g["name"]]
-            g["stable_upper"] = g["upper"] if info is not None and bound is None else bound
-        rows.append(d)
+    rows = describe_controllers(robot.params, period, args.controller_file)
     payload = {"period": period, "controllers": rows}
     emit(payload, as_json=args.json, text=_text(rows, period))
     return 0

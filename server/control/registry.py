@@ -18,6 +18,7 @@ import hashlib
 import importlib.metadata
 import importlib.util
 import inspect
+import math
 import re
 import sys
 import warnings
@@ -39,6 +40,7 @@ __all__ = [
     "available_controllers",
     "check_controller_class",
     "create_controller",
+    "describe_controllers",
     "load_controller_file",
     "normalize_name",
 ]
@@ -198,3 +200,40 @@ def create_controller(name: str | type[Controller], model: ModelTerms | None,
         options["gain_check"] = guard(cls, drive, model, period,
                                       friction_compensation=options.get("friction_compensation", "none"))
     return cls(model, drive, gains, **options)
+
+
+def _stability(cls: type[Controller], params: RobotParams, period: float) -> dict[str, Any] | None:
+    """The stability bound of each gain of ``cls`` at ``period`` [s] (None: a law not modelled)."""
+    from server.control import stability
+
+    if not stability.supported(cls):
+        return None
+    plant = stability.joint_plant(params)
+    verdict = stability.stable(cls, None, period, plant)
+    bounds = {}
+    for spec in cls.gain_specs:
+        bound = stability.largest_safe(cls, spec.name, None, period, plant)
+        bounds[spec.name] = None if math.isinf(bound) else bound
+    return {"period": period, "margin": verdict.margin, "mass_range": list(plant.mass_range),
+            "defaults_stable": verdict.stable, "spectral_radius": verdict.spectral_radius, "bounds": bounds}
+
+
+def describe_controllers(params: RobotParams, period: float, files: Iterable[str | Path] = ()
+                         ) -> list[dict[str, Any]]:
+    """Every available law as plain data (what ``prs3 controllers --json`` and the console show).
+
+    Each law's :meth:`Controller.describe` with its ``source`` module and ``stability`` (the
+    sampled closed loop's verdict at ``period`` [s]); each gain gets ``stable_upper``, the
+    largest stable value with the other gains at their defaults (None: no bound known).
+    """
+    rows = []
+    for cls in available_controllers(files).values():
+        d = cls.describe()
+        d["source"] = cls.__module__
+        info = _stability(cls, params, period)
+        d["stability"] = info
+        for g in d["gains"]:
+            bound = None if info is None else info["bounds"][g["name"]]
+            g["stable_upper"] = g["upper"] if info is not None and bound is None else bound
+        rows.append(d)
+    return rows

@@ -110,10 +110,10 @@ def test_workspace_json(capsys):
     assert sum(data["counts"].values()) == 121
 
 
-def test_serve_is_reserved_and_says_so(capsys):
-    """prs3 serve exists and, until the console lands, says it is not available (non-zero)."""
-    code, _, err = _run(capsys, "serve")
-    assert code != 0 and "not part of this release" in err
+def test_serve_refuses_a_bad_port_before_starting(capsys):
+    """prs3 serve with a port beyond 65535 fails with exit code 2 naming the bound, before any loop starts."""
+    code, _, err = _run(capsys, "serve", "--port", "70000")
+    assert code == 2 and "port = 70000 must be an integer in [0, 65535]" in err
 
 
 @pytest.mark.skipif(shutil.which("prs3") is None
@@ -128,7 +128,7 @@ def test_console_script_runs():
 
 @pytest.mark.parametrize(("argv", "pattern"), [
     (["bench", "kinematics", "--seconds", "1"],
-     r"--seconds applies to the abuse, control, loop, sim benchmarks, not 'kinematics'"),
+     r"--seconds applies to the abuse, console, control, loop, sim benchmarks, not 'kinematics'"),
     (["bench", "loop", "--seconds", "0"], r"--seconds = 0 \[s\] must be in \[0.5, 3600\]"),
     (["bench", "sim", "--seconds", "nan"], r"--seconds = nan \[s\] must be finite"),
     (["bench", "loop", "--seconds", "1", "--rounds", "10"], r"--seconds / --rounds = 0.1 \[s\] must be >= 0.5"),
