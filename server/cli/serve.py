@@ -29,6 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data-dir", metavar="DIR", default=None,
                    help="where the runs are recorded (default ./runs/console/)")
     p.add_argument("--no-realtime", action="store_true", help="run the loop without real-time settings")
+    p.add_argument("--loop-name", default="prs3_console",
+                   help="the control loop's shared-state name (default prs3_console; another one runs a second "
+                        "console beside the first, as the tests do)")
     p.set_defaults(func=_run)
 
 
@@ -40,7 +43,7 @@ def _run(args: argparse.Namespace) -> int:
     try:
         config = ConsoleConfig(host=args.host, port=args.port, robot_file=args.robot, model_file=args.model,
                                backend=args.backend, token_file=args.token_file, data_dir=args.data_dir,
-                               realtime=not args.no_realtime)
+                               realtime=not args.no_realtime, loop_name=args.loop_name)
     except ConfigError as exc:
         return fail(str(exc), as_json=False, reason="argument", code=ARGUMENT_ERROR)
     return run_console(config)

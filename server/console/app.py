@@ -8,7 +8,7 @@ reason) or the lease is held (``detail`` and ``lease``), 503 the loop is not up 
 what it is doing), 413/411 a body too large or without a length.
 
 Everything is served from this one origin, with no CDN: the page from ``web/``, the API
-docs at ``/docs`` from the ``swagger-ui-bundle`` package's files.
+docs at ``/docs`` from the vendored Swagger UI (``web/vendor/swagger-ui/``).
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ log = logging.getLogger("prs3.console")
 
 WEB_DIR = Path(__file__).resolve().parents[2] / "web"
 """The page's files (``web/`` of the repository)."""
-_DOCS_STATIC = "/docs-static"
+_DOCS_STATIC = "/vendor/swagger-ui"
 _MAX_ID = 64
 _FALLBACK_PAGE = """<!doctype html><meta charset="utf-8"><title>prs3 console</title>
 <p>The console page (web/index.html) is not installed. The API is documented at <a href="/docs">/docs</a>;
@@ -404,7 +404,7 @@ def create_app(service: LoopService, token: OperatorToken, *, config: ConsoleCon
 
     # -- the page and the docs ------------------------------------------------------------------------
     _mount_scene(app, scene, cfg.allowed_origins)
-    _mount_docs(app)
+    _mount_docs(app, web_dir)
     _mount_web(app, web_dir)
     return app
 
@@ -457,21 +457,22 @@ def _mount_scene(app: FastAPI, scene: Any, allowed_origins: tuple[str, ...]) -> 
     mount_viser(app, scene, allowed_origins=allowed_origins)
 
 
-def _mount_docs(app: FastAPI) -> None:
-    """``/docs``: Swagger UI from the swagger-ui-bundle package's files (no CDN)."""
-    try:
-        from swagger_ui_bundle import swagger_ui_path
-    except ImportError:  # the docs are optional; the API is not
-        log.warning("no /docs: the swagger-ui-bundle package is not installed")
+def _mount_docs(app: FastAPI, web_dir: Path) -> None:
+    """``/docs``: Swagger UI 5 from ``web/vendor/swagger-ui/`` (vendored: no CDN; the PyPI
+    package swagger-ui-bundle carries Swagger UI 4, which cannot read OpenAPI 3.1)."""
+    if not (web_dir / "vendor" / "swagger-ui" / "swagger-ui-bundle.js").is_file():
+        log.warning("no /docs: %s has no vendor/swagger-ui/", web_dir)
         return
-    app.mount(_DOCS_STATIC, StaticFiles(directory=str(swagger_ui_path)), name="docs-static")
 
     @app.get("/docs", include_in_schema=False)
     def docs() -> HTMLResponse:
         return get_swagger_ui_html(openapi_url=app.openapi_url or "/openapi.json", title="prs3 console API",
                                    swagger_js_url=f"{_DOCS_STATIC}/swagger-ui-bundle.js",
                                    swagger_css_url=f"{_DOCS_STATIC}/swagger-ui.css",
-                                   swagger_favicon_url=f"{_DOCS_STATIC}/favicon-32x32.png")
+                                   swagger_favicon_url=f"{_DOCS_STATIC}/favicon-32x32.png",
+                                   # Swagger UI's default shows a badge loaded from validator.swagger.io
+                                   # (with this console's address) whenever the page is not on localhost
+                                   swagger_ui_parameters={"validatorUrl": None})
 
 
 def _mount_web(app: FastAPI, web_dir: Path) -> None:

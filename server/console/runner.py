@@ -24,8 +24,11 @@ loop failed to start (the reason named). Wrap tests that start a console in
 from __future__ import annotations
 
 import atexit
+import errno
 import logging
+import re
 import signal
+import socket
 import sys
 import threading
 import time
@@ -64,6 +67,70 @@ def _make_scene(service: LoopService) -> Any:
         return None
 
 
+_SECRET_LOGGERS = ("uvicorn", "uvicorn.error", "uvicorn.access", "websockets", "websockets.server")
+"""Loggers that may see request headers: at DEBUG, uvicorn's WebSocket handshake logs every header
+(``< authorization: Bearer ...``) on ``uvicorn.error``."""
+_BEARER = re.compile(r"(?i)(bearer\s+)\S+")
+
+
+class _Redact(logging.Filter):
+    """Replaces the operator tokens and any ``Bearer`` credential in a log record with ``<redacted>``."""
+
+    def __init__(self) -> None:
+        super().__init__("prs3-console-redact")
+        self.secrets: set[str] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        try:
+            text = record.getMessage()
+        except Exception:  # a malformed record is logging's business, not ours
+            return True
+        clean = _BEARER.sub(r"\1<redacted>", text)
+        for secret in self.secrets:
+            clean = clean.replace(secret, "<redacted>")
+        if clean != text:
+            record.msg, record.args = clean, None
+        return True
+
+
+_REDACT = _Redact()
+
+
+def _redact_token(token: str) -> None:
+    """Keep ``token`` (and any Bearer credential) out of the HTTP server's logs, whatever their level."""
+    _REDACT.secrets.add(token)
+    for name in _SECRET_LOGGERS:
+        logger = logging.getLogger(name)
+        if _REDACT not in logger.filters:
+            logger.addFilter(_REDACT)
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    """The console's listening socket on ``host:port`` (as uvicorn binds it: SO_REUSEADDR).
+
+    Raises:
+        ConfigError: the port is taken or the host is not an address of this machine (both named).
+    """
+    try:
+        family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
+                                                             flags=socket.AI_PASSIVE)[0]
+    except (OSError, UnicodeError) as exc:
+        raise ConfigError(f"--host {host!r} is not a host name or address this machine knows: {exc}") from None
+    sock = socket.socket(family, kind, proto)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(address)
+        sock.set_inheritable(False)  # the loop process must not hold the console's port
+    except OSError as exc:
+        sock.close()
+        if exc.errno == errno.EADDRINUSE:
+            raise ConfigError(f"port {port} on {host} is taken (another console or program listens there): "
+                              "stop it, or choose another port with --port") from None
+        raise ConfigError(f"the console cannot listen on {host}:{port} (--host, --port): "
+                          f"{exc.strerror or exc}") from None
+    return sock
+
+
 class ConsoleRuntime:
     """A running console in this process: HTTP server on a thread, loop service, 3D scene.
 
@@ -94,6 +161,14 @@ class ConsoleRuntime:
             raise
 
     def _serve(self, scene: bool) -> None:
+        listener = _bind(self.config.host, self.config.port)  # before the loop: a taken port starts nothing
+        try:
+            self._start(listener, scene)
+        finally:
+            if self._server is None or not self._server.started:  # uvicorn closes it once it serves
+                listener.close()
+
+    def _start(self, listener: socket.socket, scene: bool) -> None:
         self.service.start()
         if scene:
             self.scene = _make_scene(self.service)
@@ -101,17 +176,18 @@ class ConsoleRuntime:
         server = uvicorn.Server(uvicorn.Config(app, host=self.config.host, port=self.config.port,
                                                log_level="warning", access_log=False, lifespan="on",
                                                ws_max_size=1 << 16))
+        _redact_token(self.operator_token.value)  # after uvicorn.Config: it (re)configures its loggers
         self._server = server
-        self._thread = threading.Thread(target=server.run, name="prs3-console-http", daemon=True)
+        self._thread = threading.Thread(target=server.run, kwargs={"sockets": [listener]}, name="prs3-console-http",
+                                        daemon=True)
         self._thread.start()
         deadline = time.monotonic() + _SERVER_START
         while not server.started:
             if not self._thread.is_alive() or time.monotonic() > deadline:
-                raise ConfigError(f"the console's HTTP server did not start listening on {self.config.host}:"
-                                  f"{self.config.port}: port taken or host not an address of this machine "
-                                  "(--host, --port)")
+                raise ConfigError(f"the console's HTTP server did not start on {self.config.host}:"
+                                  f"{self.config.port} within {_SERVER_START:g} s")
             time.sleep(0.01)
-        self.port = int(server.servers[0].sockets[0].getsockname()[1])
+        self.port = int(listener.getsockname()[1])
 
     @property
     def token(self) -> str:

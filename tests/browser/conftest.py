@@ -125,22 +125,25 @@ def browser() -> Iterator[Any]:
 
 @pytest.fixture
 def open_page(browser: Any, console: Console) -> Iterator[Callable[..., Any]]:
-    """Open the console page in a fresh context: ``open_page(token=True, theme="dark", view3d=False)``.
+    """Open the console page in a fresh context: ``open_page(token=True, theme="dark", view3d=False,
+    client=PAGE_CLIENT, name="")`` (``client``: the page's client id, ``name``: its operator's name).
 
     Without ``view3d`` the 3D view's requests are refused: Chromium renders WebGL in software
     here, and a 60 fps software renderer would take the CPU the control loop needs.
     """
     contexts: list[Any] = []
 
-    def opener(*, token: bool = True, theme: str = "dark", view3d: bool = False) -> Any:
+    def opener(*, token: bool = True, theme: str = "dark", view3d: bool = False, client: str = PAGE_CLIENT,
+               name: str = "") -> Any:
         context = browser.new_context(viewport={"width": 1440, "height": 900})
         contexts.append(context)
         if not view3d:
             context.route("**/viser/**", lambda route: route.abort())
-        init = {"prs3.theme": theme, **({"prs3.token": console.token} if token else {})}
+        init = {"prs3.theme": theme, **({"prs3.token": console.token} if token else {}),
+                **({"prs3.name": name} if name else {})}
         # try: the script runs in every frame, also in error pages that have no storage
         context.add_init_script(
-            f"try {{ sessionStorage.setItem('prs3.client', {json.dumps(PAGE_CLIENT)});"
+            f"try {{ sessionStorage.setItem('prs3.client', {json.dumps(client)});"
             + "".join(f"localStorage.setItem({json.dumps(k)}, {json.dumps(v)});" for k, v in init.items())
             + "} catch (e) {}")
         page = context.new_page()

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import io
 import time
+import urllib.error
+import urllib.request
 from typing import Any
 
 import numpy as np
@@ -250,3 +252,86 @@ def test_a_viewer_can_still_estop(console: Console, open_page: Any) -> None:
     assert status == 200
     assert body["estops"][-1]["token"] is False
     console.ready_at_home()
+
+
+def _as_client(console: Console, method: str, path: str, client: str) -> int:
+    """One REST call with the token as client ``client``; its HTTP status."""
+    request = urllib.request.Request(console.url.rstrip("/") + path, method=method,
+                                     headers={"Authorization": f"Bearer {console.token}", "X-Prs3-Client": client})
+    try:
+        with urllib.request.urlopen(request, timeout=30) as resp:
+            return int(resp.status)
+    except urllib.error.HTTPError as err:
+        return int(err.code)
+
+
+def test_a_second_operator_sees_the_holder_and_takes_control_only_explicitly(console: Console,
+                                                                             open_page: Any) -> None:
+    """Page B (token, another client) sees that Ada on page A holds control, its commands are refused naming
+    her, only its Take control takes the lease, and page A then shows that it lost control."""
+    role = "() => document.getElementById('role').textContent === {!r}"
+    reason_has = "() => (document.getElementById('viewer-reason').textContent || '').includes({!r})"
+    a = open_page(client="page-a", name="Ada")
+    b = None
+    try:
+        a.click("#lease-take")
+        a.wait_for_function(role.format("operator · in control"))
+        b = open_page(client="page-b", name="Bob")
+        b.wait_for_function(reason_has.format("Control is held by Ada"))
+        assert "Take control" in (b.text_content("#viewer-reason") or "")
+        assert b.text_content("#st-lease") == "Ada" and "Ada" in (b.text_content("#lease-text") or "")
+        assert b.text_content("#role") == "operator" and not b.is_disabled("#lease-take")
+        for panel in ("#machine", "#controller", "#trajectory", "#jog"):
+            assert b.get_attribute(panel, "disabled") is not None, panel
+        # a command B sends anyway (a page with stale controls) is refused by the console, naming the holder
+        b.evaluate("() => { document.getElementById('machine').disabled = false;"
+                   " document.querySelector(\"[data-cmd='stop']\").click(); }")
+        b.wait_for_function("() => document.getElementById('fb-machine').textContent.includes('409')")
+        assert "held by Ada (page-a)" in (b.text_content("#fb-machine") or "")
+        b.wait_for_timeout(500)
+        status, body = console.call("GET", "/api/status")
+        assert status == 200 and body["lease"]["holder"] == "page-a"  # nothing B did took it
+
+        b.click("#lease-take")
+        b.wait_for_function(role.format("operator · in control"))
+        assert "you have control" in (b.text_content("#fb-lease") or "")
+        assert b.get_attribute("#machine", "disabled") is None
+        a.wait_for_function(role.format("operator"))
+        a.wait_for_function(reason_has.format("Control is held by Bob"))
+        assert a.get_attribute("#machine", "disabled") is not None
+        status, body = console.call("GET", "/api/status")
+        assert status == 200 and (body["lease"]["holder"], body["lease"]["name"]) == ("page-b", "Bob")
+        assert a.errors == [] and b.errors == []
+    finally:  # the other tests command as the fixture's client: free the lease (pages closed first: no renewal)
+        a.close()
+        if b is not None:
+            b.close()
+        for client in ("page-a", "page-b"):
+            _as_client(console, "DELETE", "/api/lease", client)
+
+
+def test_api_docs_render_offline(browser: Any, console: Console) -> None:
+    """/docs renders every endpoint of the OpenAPI 3.1 schema with nothing fetched beyond the console."""
+    origin = console.url.rstrip("/")
+    context = browser.new_context(viewport={"width": 1280, "height": 900})
+    outside: list[str] = []
+
+    def route(r: Any) -> None:
+        url = r.request.url
+        if url == origin or url.startswith(origin + "/"):
+            r.continue_()
+        else:
+            outside.append(url)
+            r.abort()
+
+    context.route("**/*", route)
+    try:
+        page = context.new_page()
+        page.goto(console.url + "docs")
+        page.wait_for_selector(".opblock", timeout=20_000)
+        paths = set(page.locator(".opblock-summary-path").all_inner_texts())
+        assert {"/api/status", "/api/gains", "/api/estop", "/api/trajectory/preview"} <= {p.strip() for p in paths}
+        assert page.locator(".errors-wrapper").count() == 0, "Swagger UI reports errors in the schema"
+        assert outside == [], f"requests beyond the console's origin: {outside}"
+    finally:
+        context.close()

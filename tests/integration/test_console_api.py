@@ -5,9 +5,12 @@ One console (one loop, not real-time) for the module. Run under ``flock /tmp/prs
 
 from __future__ import annotations
 
+import html.parser
 import itertools
 import json
+import logging
 import math
+import re
 import time
 import urllib.error
 import urllib.request
@@ -361,11 +364,96 @@ def test_docs_served_offline(console):
     """/docs is Swagger UI from local files (no CDN), and the OpenAPI schema documents units."""
     with urllib.request.urlopen(console.url + "docs", timeout=10) as response:
         html = response.read().decode()
-    assert "/docs-static/swagger-ui-bundle.js" in html and "cdn" not in html.lower()
-    with urllib.request.urlopen(console.url + "docs-static/swagger-ui-bundle.js", timeout=10) as response:
+    assert "/vendor/swagger-ui/swagger-ui-bundle.js" in html and "cdn" not in html.lower()
+    with urllib.request.urlopen(console.url + "vendor/swagger-ui/swagger-ui-bundle.js", timeout=10) as response:
         assert response.status == 200
     schema = call(console, "GET", "/openapi.json", token=None)[1]
     assert "[m/s]" in json.dumps(schema["components"]["schemas"]["JogRequest"])
+
+
+CONTRACT_ENDPOINTS = {("get", "/api/status"), ("get", "/api/robot"), ("get", "/api/controllers"),
+                      ("get", "/api/workspace"), ("post", "/api/lease"), ("delete", "/api/lease"),
+                      ("post", "/api/controller"), ("post", "/api/gains"), ("post", "/api/trajectory"),
+                      ("post", "/api/trajectory/preview"), ("post", "/api/jog"), ("post", "/api/home"),
+                      ("post", "/api/enable"), ("post", "/api/disable"), ("post", "/api/stop"), ("post", "/api/park"),
+                      ("post", "/api/reset"), ("post", "/api/estop")}
+"""The REST endpoints of the console contract (/work/notes/CONSOLE.md), (method, path)."""
+
+
+class _Assets(html.parser.HTMLParser):
+    """The ``src`` and ``href`` attributes of an HTML page."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.urls: list[str] = []
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        self.urls += [v for k, v in attrs if k in ("src", "href") and v]
+
+
+def test_docs_reference_only_local_assets_and_list_the_contract(console):
+    """/docs names no other host, each asset it loads answers 200 from the console, Swagger UI's online
+    validator (a request to swagger.io) is off, and /openapi.json lists every endpoint of the contract."""
+    with urllib.request.urlopen(console.url + "docs", timeout=10) as response:
+        page = response.read().decode()
+    assert re.findall(r"(?:https?:)?//[\w.-]+", page) == []
+    assets = _Assets()
+    assets.feed(page)
+    assert len(assets.urls) >= 3, assets.urls  # the stylesheet, the icon, the script
+    for url in assets.urls:
+        assert url.startswith("/") and not url.startswith("//"), url
+        with urllib.request.urlopen(console.url.rstrip("/") + url, timeout=10) as response:
+            assert response.status == 200 and response.read(), url
+    assert re.search(r'"validatorUrl":\s*null', page), "Swagger UI would load its badge from validator.swagger.io"
+    code, schema = call(console, "GET", "/openapi.json", token=None)
+    assert code == 200
+    listed = {(method, path) for path, item in schema["paths"].items() for method in item}
+    assert CONTRACT_ENDPOINTS <= listed, sorted(CONTRACT_ENDPOINTS - listed)
+
+
+def test_the_token_never_reaches_the_logs(console, caplog):
+    """With every logger at DEBUG (uvicorn's and websockets' included), commands, the lease, refused and bad
+    requests, a preview, the stream and an e-stop sent with the token (or a wrong one) log neither token."""
+    wrong = f"wrong-{uuid4().hex}"
+    caplog.set_level(logging.DEBUG)
+    loggers = [logging.getLogger(name) for name in list(logging.root.manager.loggerDict)]
+    saved = [(logger, logger.level) for logger in loggers]
+    isolated = [logger for logger in loggers if not logger.propagate]
+    for logger in loggers:
+        logger.setLevel(logging.DEBUG)
+    for logger in isolated:
+        logger.addHandler(caplog.handler)
+    try:
+        assert call(console, "GET", "/api/status")[0] == 200
+        assert call(console, "POST", "/api/lease", {"name": "Ada"})[0] == 200
+        assert call(console, "POST", "/api/controller", {"name": "pd-g"})[0] == 200
+        assert call(console, "POST", "/api/gains", {"gains": {"kp": float("nan")}})[0] == 422
+        assert call(console, "POST", "/api/jog", {"heave_mps": 0.0, "roll_dps": 0.0, "pitch_dps": 0.0})[0] == 200
+        assert call(console, "POST", "/api/home", {"method": "known_pose"})[0] == 409  # the loop refuses it
+        assert call(console, "POST", "/api/trajectory/preview", {"kind": "point_to_point", "heave_m": 0.45,
+                                                                  "roll_deg": 0.0, "pitch_deg": 0.0,
+                                                                  "duration_s": 1.0, "max_speed_mps": None})[0] == 200
+        assert call(console, "POST", "/api/stop", {}, token=wrong)[0] == 403
+        assert call(console, "POST", "/api/stop", {}, client="someone-else")[0] == 409  # the lease is held
+        ws_url = console.url.replace("http://", "ws://") + "api/stream"
+        with connect(ws_url, open_timeout=10, additional_headers={"Authorization": f"Bearer {console.token}"}) as ws:
+            assert json.loads(ws.recv(timeout=10))["type"] == "hello"
+        assert call(console, "POST", "/api/estop", {"cause": "log test"})[0] == 200
+        wait_state(console, "estop")
+        reset(console)
+        assert call(console, "DELETE", "/api/lease")[0] == 200
+    finally:
+        for logger in isolated:
+            logger.removeHandler(caplog.handler)
+        for logger, level in saved:
+            logger.setLevel(level)
+        to_ready(console)
+    # the test's own WebSocket client logs the headers it sends: only the console's side counts
+    records = [r for r in caplog.records if not r.name.startswith("websockets.client")]
+    assert records, "nothing was logged at all: the capture is not working"
+    for record in records:
+        text = f"{record.getMessage()} {record.args!r} {record.exc_text or ''}"
+        assert console.token not in text and wrong not in text, (record.name, text)
 
 
 def test_page_served_and_recording(console):

@@ -199,7 +199,8 @@ def _refuse_if_running(name: str) -> None:
 
 
 def serve(options: LoopOptions, *, ready: Any = None) -> int:
-    """Process entry point: build, apply the real-time settings, run until SIGTERM/SIGINT.
+    """Process entry point: build, apply the real-time settings, run until SIGTERM (or SIGINT
+    when no front end started it: ``ready`` None).
 
     Args:
         options: the loop's settings.
@@ -239,7 +240,10 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
     server.precheck = loop.intake.precheck  # plans copied and checked on the server's plans thread
     server.slow_types = (commands.RunTrajectory, commands.SetGains)  # gains: the stability check
     signal.signal(signal.SIGTERM, loop.request_stop)
-    signal.signal(signal.SIGINT, loop.request_stop)
+    # Started by a front end (a start-up pipe): a Ctrl-C at the terminal reaches the whole process
+    # group, and the front end must park the platform before it stops this process (SIGTERM).
+    # Run by hand, Ctrl-C stops it like SIGTERM.
+    signal.signal(signal.SIGINT, signal.SIG_IGN if ready is not None else loop.request_stop)
     guardian = None
     try:
         loop.start()
