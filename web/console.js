@@ -114,12 +114,35 @@ function setTheme(theme) {
   setViserSrc(theme);
 }
 
+/** True when WebGL is rendered in software (no GPU: SwiftShader, llvmpipe); asked once. */
+let softwareGlSeen = null;
+function softwareGl() {
+  if (softwareGlSeen !== null) return softwareGlSeen;
+  softwareGlSeen = false;
+  try {
+    const gl = document.createElement("canvas").getContext("webgl");
+    if (gl) {
+      const info = gl.getExtension("WEBGL_debug_renderer_info");
+      const name = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+      softwareGlSeen = /swiftshader|llvmpipe|softpipe|software/i.test(name);
+      const lose = gl.getExtension("WEBGL_lose_context");
+      if (lose) lose.loseContext();
+    }
+  } catch { /* no WebGL at all: viser says so itself */ }
+  return softwareGlSeen;
+}
+/** Device-pixel ratio of the 3D view without a GPU: a software rasteriser's cost grows with the
+ * pixels drawn (`prs3 bench console`), so it draws fewer and the browser scales them up. */
+const SOFTWARE_GL_DPR = 0.6;
+
 /** The 3D view's address: viser's client through the console's relay, in the page's theme
- * (the scene is light on the server; `darkMode` asks viser's client for its dark theme). */
+ * (the scene is light on the server; `darkMode` asks viser's client for its dark theme);
+ * without a GPU, at a fixed lower pixel ratio (viser's `fixedDpr`). */
 function setViserSrc(theme) {
   const frame = document.getElementById("viser-frame");
   const ws = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/viser/ws`;
-  const src = `/viser/?websocket=${encodeURIComponent(ws)}${theme === "dark" ? "&darkMode" : ""}`;
+  const src = `/viser/?websocket=${encodeURIComponent(ws)}${theme === "dark" ? "&darkMode" : ""}` +
+    (softwareGl() ? `&fixedDpr=${SOFTWARE_GL_DPR}` : "");
   if (frame && frame.getAttribute("src") !== src) frame.setAttribute("src", src);
 }
 $("theme-toggle").addEventListener("click", () => {

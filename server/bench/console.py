@@ -20,9 +20,15 @@ frames in which WebGL drew anything. The python viewers' frame rate and latency
 
 Measured in every turn, from the loop's own history records as ``prs3 bench loop`` reads
 them (every period counts): the loop's p50/p99/max lateness and its periods late by more
-than 2 ms, and the hypervisor's steal time on the loop's CPU. The front end (this process,
-the viewers' process, the browser) is pinned to the CPUs the loop is not pinned to, as a
-deployment pins it.
+than 2 ms, and the hypervisor's steal time on the loop's CPU. The console's front end (this
+process and the viewers' process) is pinned to the CPUs the loop is not pinned to, as a
+deployment pins it. The browser is not pinned: it stands for the operator's browser, which
+runs on another machine (with a GPU) in a deployment, not beside the console's server on the
+one CPU the loop leaves. Pinned there, a browser without a GPU (software GL) shares that CPU
+with the console and the viewers and measures their contention rather than the console. Left
+on every CPU, it may run on the loop's CPU whenever the loop sleeps; the loop (SCHED_FIFO)
+preempts it, and the loaded turns' loop figures (jitter, late periods, alongside the idle
+turns') are the cost of a browser on the loop's own machine, which the targets judge.
 
 Targets: browser latency p95 <= 50 ms; >= 30 frames per second seen by the browser (its
 animation frames, the sample frames, the 3D canvas); the loop with the viewers no worse
@@ -482,7 +488,13 @@ def run(robot: Robot, *, seconds: float = 20.0, rounds: int = 1, viewers: int = 
             out["stream_rate_hz"] = console.stream_rate
             out["scene"] = console.scene
             out["setup_faults"] = _to_ready(console.client, parked=True)
-            browser, why = _open_browser()  # after the pinning: Chromium's processes inherit the front end's CPUs
+            # Chromium's processes inherit the CPUs of the thread that starts them: every CPU (see above)
+            _set_affinity(cpus)
+            try:
+                browser, why = _open_browser()
+            finally:
+                _pin_front_end(console.loop_pid)
+            out["browser_cpus"] = sorted(cpus)
             try:
                 out["browser_version"] = browser.version if browser is not None else None
                 for _ in range(rounds):
@@ -533,9 +545,9 @@ def report(r: dict[str, Any]) -> str:
     lines = [f"console on the virtual robot, loop at {1.0 / r['period_s']:g} Hz (real-time), stream "
              f"{_num(r.get('stream_rate_hz'), 'g')} Hz; {r['rounds']} round(s) of an idle and a loaded turn, "
              f"{each:g} s each; load average {r['load_average_start'][0]:.2f} -> {r['load_average_end'][0]:.2f}",
-             f"loop on CPU {r.get('loop_cpus')}, front end (console, viewers, browser) on CPU "
+             f"loop on CPU {r.get('loop_cpus')}, front end (console, viewers) on CPU "
              f"{r.get('front_end_cpus')}; "
-             f"browser: Chromium {r.get('browser_version') or '-'}",
+             f"browser: Chromium {r.get('browser_version') or '-'} on CPU {r.get('browser_cpus')}",
              f"{'':40s} {'idle (0 viewers)':>18s} {'loaded (' + str(r['viewers']) + ' + browser)':>22s}"]
     for label, key, fmt in rows:
         lines.append(f"{label:40s} {_num(idle.get(key), fmt):>18s} {_num(loaded.get(key), fmt):>22s}")

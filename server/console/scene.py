@@ -68,6 +68,8 @@ _PLATFORM = (70, 120, 200)
 _STOP = (220, 60, 60)
 _GHOST = (120, 220, 160)
 _TRAIL = (250, 210, 70)
+_AMBIENT = 0.7   # hemisphere light intensity (three.js units) in place of the environment map's ambient
+_SEGMENTS = 16   # faces round a cylinder: these are a few pixels wide on screen, viser's default 32 is wasted
 
 
 @dataclass(frozen=True)
@@ -294,7 +296,15 @@ class RobotScene:
         lo, hi = geometry.stroke
         scene = server.scene
         scene.set_up_direction("+z")
-        scene.configure_default_lights(True, cast_shadow=True)
+        # What a frame costs a browser without a GPU (software GL: SwiftShader, measured with
+        # `prs3 bench console`): no shadow maps (each light's extra depth pass per frame), and no
+        # environment map, whose image-based lighting made every frame about 40 % dearer and
+        # kept the page's own main thread waiting on it. The default key and fill lights stay; a
+        # hemisphere light gives the faces they miss the ambient the environment map gave.
+        scene.configure_default_lights(True, cast_shadow=False)
+        scene.configure_environment_map(None)
+        scene.add_light_hemisphere("/light/sky", sky_color=(235, 240, 255), ground_color=(90, 90, 100),
+                                   intensity=_AMBIENT)
         # A three-quarter view from the front right of rail 1, the whole stroke in the frame.
         reach = g + 0.05
         server.initial_camera.fov = math.radians(45.0)
@@ -312,28 +322,30 @@ class RobotScene:
         handles = self._handles
         for i, theta in enumerate(RAIL_ANGLES):
             c, s = math.cos(theta), math.sin(theta)
-            scene.add_cylinder(f"/rail{i + 1}", _RAIL_RADIUS, rail_top, _STEEL,
+            scene.add_cylinder(f"/rail{i + 1}", _RAIL_RADIUS, rail_top, _STEEL, radial_segments=_SEGMENTS,
                                position=(g * c, g * s, rail_top / 2.0))
             # The stroke: a red stop at each hard limit and a lighter sleeve between them.
             for name, z in (("low", lo), ("high", hi)):
                 scene.add_box(f"/rail{i + 1}/stop_{name}", _STOP, (0.03, 0.03, 0.004),
                               position=(0.0, 0.0, z - rail_top / 2.0), wxyz=_yaw_wxyz(theta))
             scene.add_cylinder(f"/rail{i + 1}/stroke", _RAIL_RADIUS * 1.6, hi - lo, (235, 235, 240),
-                               opacity=0.35, position=(0.0, 0.0, (lo + hi) / 2.0 - rail_top / 2.0))
+                               radial_segments=_SEGMENTS, opacity=0.35,
+                               position=(0.0, 0.0, (lo + hi) / 2.0 - rail_top / 2.0))
             slider = scene.add_box(f"/slider{i + 1}", _SLIDER, _SLIDER_SIZE, wxyz=_yaw_wxyz(theta),
                                    position=(g * c, g * s, float(self.robot.home.sliders[i])))
             # The revolute axis: a pin along the rail's tangent, carried by its slider.
-            scene.add_cylinder(f"/slider{i + 1}/pin", 0.004, _SLIDER_SIZE[1] * 1.3, _STEEL,
+            scene.add_cylinder(f"/slider{i + 1}/pin", 0.004, _SLIDER_SIZE[1] * 1.3, _STEEL, radial_segments=_SEGMENTS,
                                wxyz=vtf.SO3.from_x_radians(math.pi / 2.0).wxyz)
             handles.sliders.append(slider)
-            handles.rods.append(scene.add_cylinder(f"/rod{i + 1}", _ROD_RADIUS, rod, _ROD))
+            handles.rods.append(scene.add_cylinder(f"/rod{i + 1}", _ROD_RADIUS, rod, _ROD,
+                                                  radial_segments=_SEGMENTS))
         handles.platform = scene.add_frame("/platform", show_axes=False)
         plate_v, plate_f = _prism(1.25 * h, _PLATE_THICKNESS, RAIL_ANGLES)
         scene.add_mesh_simple("/platform/plate", plate_v, plate_f, color=_PLATFORM, flat_shading=True,
                               position=(0.0, 0.0, _PLATE_LIFT))
         scene.add_frame("/platform/axes", axes_length=0.08, axes_radius=0.003)
         # The joints ride on the platform frame at h·(cos θ_i, sin θ_i, 0): only the platform moves.
-        handles.joints = [scene.add_icosphere(f"/platform/joint{i + 1}", _JOINT_RADIUS, _JOINT,
+        handles.joints = [scene.add_icosphere(f"/platform/joint{i + 1}", _JOINT_RADIUS, _JOINT, subdivisions=2,
                                               position=(h * math.cos(theta), h * math.sin(theta), 0.0))
                           for i, theta in enumerate(RAIL_ANGLES)]
         handles.ghost = scene.add_frame("/ghost", show_axes=False)
@@ -342,7 +354,7 @@ class RobotScene:
         scene.add_frame("/ghost/axes", axes_length=0.06, axes_radius=0.002)
         for i in range(3):
             handles.ghost_rods.append(scene.add_cylinder(f"/ghost_rod{i + 1}", _ROD_RADIUS * 0.9, rod, _GHOST,
-                                                         opacity=0.3))
+                                                         opacity=0.3, radial_segments=_SEGMENTS))
         handles.trail_root = scene.add_frame("/trail", show_axes=False, visible=self._trail_enabled)
         handles.trail = [scene.add_icosphere(f"/trail/p{k}", 0.004, _TRAIL, subdivisions=1, visible=False,
                                              cast_shadow=False, receive_shadow=False)

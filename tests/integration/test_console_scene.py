@@ -31,6 +31,25 @@ SUBPROTOCOL = f"viser-v{viser.__version__}"
 HARMLESS_URLS = {"http://www.w3.org/2000/svg"}
 """URLs the client page may name without fetching them (an XML namespace)."""
 
+def run_async(coro: Any) -> Any:
+    """``asyncio.run`` on a thread of its own: the browser tests' Playwright (a session fixture) keeps an
+    event loop running on the main thread, and asyncio.run refuses to start beside it."""
+    result: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            result["value"] = asyncio.run(coro)
+        except BaseException as exc:
+            result["error"] = exc
+
+    thread = threading.Thread(target=target)
+    thread.start()
+    thread.join()
+    if "error" in result:
+        raise result["error"]
+    return result.get("value")
+
+
 
 @dataclass
 class Console:
@@ -121,7 +140,7 @@ def test_relay_carries_the_scene(console: Console) -> None:
     def has_scene(messages: list[dict[str, Any]]) -> bool:
         return {"/platform", "/rod3"} <= names(messages, "FrameMessage") | names(messages, "CylinderMessage")
 
-    scene_messages = asyncio.run(collect(console.relay_url, has_scene))
+    scene_messages = run_async(collect(console.relay_url, has_scene))
     assert {"/slider1", "/slider2", "/slider3"} <= names(scene_messages, "BoxMessage")
     assert {"/rod1", "/rod2", "/rod3", "/rail1", "/ghost_rod1"} <= names(scene_messages, "CylinderMessage")
 
@@ -136,7 +155,7 @@ def test_relay_carries_the_scene(console: Console) -> None:
         await task
         return out
 
-    updates = asyncio.run(moved())
+    updates = run_async(moved())
     assert "/rod1" in names(updates, "SetPositionMessage")
     assert console.scene.frames >= 2
 
@@ -157,7 +176,7 @@ def test_relay_drops_share_request(console: Console, monkeypatch: pytest.MonkeyP
             await ws.send(encode(camera_message()))
             await asyncio.to_thread(camera.wait, 20.0)
 
-    asyncio.run(send())
+    run_async(send())
     assert camera.is_set(), "the relay forwarded nothing"
     assert arrived == [] and tunnels == []
 
@@ -179,7 +198,7 @@ def test_viser_refuses_direct_share_request(console: Console, monkeypatch: pytes
             await asyncio.to_thread(camera.wait, 20.0)
 
     with caplog.at_level(logging.WARNING, logger="server.console.scene"):
-        asyncio.run(send())
+        run_async(send())
         assert camera.is_set()
         # viser's own handler ran the tunnel on a pool thread: give such a thread time to show itself.
         assert not created.wait(1.0)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import json
+import threading
+from typing import Any
 
 import numpy as np
 
@@ -12,6 +14,25 @@ from server.control.link.shm import RECORD_DTYPE
 
 KEYS = {"type", "index", "t", "published", "pose", "pose_ref", "sliders", "slider_ref", "errors", "velocity", "volts",
         "state", "controller", "flags", "saturated", "late_cycle"}
+
+def run_async(coro: Any) -> Any:
+    """``asyncio.run`` on a thread of its own: the browser tests' Playwright (a session fixture) keeps an
+    event loop running on the main thread, and asyncio.run refuses to start beside it."""
+    result: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            result["value"] = asyncio.run(coro)
+        except BaseException as exc:
+            result["error"] = exc
+
+    thread = threading.Thread(target=target)
+    thread.start()
+    thread.join()
+    if "error" in result:
+        raise result["error"]
+    return result.get("value")
+
 
 
 def _record(index: int) -> np.void:
@@ -68,7 +89,7 @@ def test_hub_delivers_and_a_slow_client_keeps_only_the_newest():
         kept = [json.loads(slow.get_nowait()) for _ in range(slow.qsize())]
         return got, kept
 
-    got, kept = asyncio.run(scenario())
+    got, kept = run_async(scenario())
     samples = [f for f in got if f["type"] == "sample"]
     assert samples and any(f["type"] == "status" for f in got)
     assert len(kept) == 4

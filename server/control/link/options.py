@@ -43,6 +43,10 @@ class LoopOptions:
         controller_files: extra controller files (plug-ins).
         period: control period [s] in [0.1 ms, 100 ms] (None: the robot's control.period).
         heartbeat_timeout: park when the front end is silent this long [s] (inf: never).
+        orphan_timeout: a loop process whose starter has died (a front end killed, a test that
+            failed) and that no front end has beaten for this long [s] stops (0 V, amplifiers
+            off) once the platform is at rest, instead of running on without anyone (inf:
+            never; a restarted front end may attach as operator within this time).
         park_speed, park_accel: slider speed [m/s] and acceleration [m/s²] of the park move.
         park_clearance: park goal above the lower stroke end [m].
         park_then: after the park move, ``"disable"`` (amplifiers off, idle) or ``"hold"`` (ready).
@@ -72,6 +76,7 @@ class LoopOptions:
     controller_files: tuple[str, ...] = ()
     period: float | None = None
     heartbeat_timeout: float = 1.0
+    orphan_timeout: float = 10.0
     park_speed: float = 0.01
     park_accel: float = 0.05
     park_clearance: float = 0.002
@@ -113,6 +118,7 @@ class LoopOptions:
         if self.period is not None:
             _number(self, "period", "s", PERIOD_RANGE[0], PERIOD_RANGE[1])
         _number(self, "heartbeat_timeout", "s", 0.0, math.inf, low_open=True, allow_inf=True)
+        _number(self, "orphan_timeout", "s", 0.0, math.inf, low_open=True, allow_inf=True)
         _number(self, "park_speed", "m/s", 0.0, _PARK_SPEED, low_open=True)
         _number(self, "park_accel", "m/s^2", 0.0, _PARK_ACCEL, low_open=True)
         _number(self, "park_clearance", "m", 0.0, _LENGTH_TOLERANCE)

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -140,6 +141,8 @@ class ControlLoop:
         self.t = 0.0
         self._last_beat_t = 0.0
         self._beats_seen = 0
+        self.starter_pid: int | None = None  # the front end that started this process (process mode only)
+        self._orphan_check_t = 0.0
         self._zeros = np.zeros(3)
         self._nan3 = (math.nan, math.nan, math.nan)
         self._volts = np.zeros(3)
@@ -462,6 +465,15 @@ class ControlLoop:
             log.warning("front end silent for %.3g s (> heartbeat_timeout %.3g s): parking",
                         t - self._last_beat_t, self.options.heartbeat_timeout)
             self._park(t, "front end heartbeat lost")
+        if self.starter_pid is not None and t >= self._orphan_check_t:
+            self._orphan_check_t = t + 1.0  # one getppid() a second
+            if (os.getppid() != self.starter_pid and t - self._last_beat_t > self.options.orphan_timeout
+                    and self.supervisor.state in (SafetyState.IDLE, SafetyState.FAULT, SafetyState.ESTOP)):
+                log.warning("the front end that started this loop (pid %d) is gone and none has beaten for "
+                            "%.3g s (> orphan_timeout %.3g s); the platform is at rest (%s): stopping",
+                            self.starter_pid, t - self._last_beat_t, self.options.orphan_timeout,
+                            self.supervisor.state.value)
+                self._stop = True
 
     def beat(self) -> None:
         """Count a sign of life of the front end now (tests; the Heartbeat command)."""

@@ -237,6 +237,8 @@ def serve(options: LoopOptions, *, ready: Any = None) -> int:
     if ready is not None:
         ready.progress("loop", "starting the control loop")
     loop = ControlLoop(robot, hw, options, shm=shm, commands=server, model=model)
+    if ready is not None:  # started by a front end: stop once it is gone for good (LoopOptions.orphan_timeout)
+        loop.starter_pid = os.getppid()
     server.precheck = loop.intake.precheck  # plans copied and checked on the server's plans thread
     server.slow_types = (commands.RunTrajectory, commands.SetGains)  # gains: the stability check
     signal.signal(signal.SIGTERM, loop.request_stop)
