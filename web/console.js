@@ -137,12 +137,13 @@ const SOFTWARE_GL_DPR = 0.6;
 
 /** The 3D view's address: viser's client through the console's relay, in the page's theme
  * (the scene is light on the server; `darkMode` asks viser's client for its dark theme);
- * without a GPU, at a fixed lower pixel ratio (viser's `fixedDpr`). */
+ * without a GPU, at a fixed lower pixel ratio (viser's `fixedDpr`) and without multisampling
+ * (`noAntialias`, read by the relay's script in viser's page). */
 function setViserSrc(theme) {
   const frame = document.getElementById("viser-frame");
   const ws = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/viser/ws`;
   const src = `/viser/?websocket=${encodeURIComponent(ws)}${theme === "dark" ? "&darkMode" : ""}` +
-    (softwareGl() ? `&fixedDpr=${SOFTWARE_GL_DPR}` : "");
+    (softwareGl() ? `&fixedDpr=${SOFTWARE_GL_DPR}&noAntialias` : "");
   if (frame && frame.getAttribute("src") !== src) frame.setAttribute("src", src);
 }
 $("theme-toggle").addEventListener("click", () => {

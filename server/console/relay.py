@@ -68,6 +68,30 @@ def _origin_allowed(websocket: WebSocket, allowed: frozenset[str]) -> bool:
     return urlsplit(origin).netloc == websocket.headers.get("host", "")
 
 
+_SOFTWARE_GL_SCRIPT = b"""<script>
+/* prs3: with ?noAntialias (the console page adds it when WebGL is rendered in software, no GPU)
+   WebGL contexts are made without multisampling: in software GL (SwiftShader) MSAA costs about a
+   third of each frame of the 3D view; viser has no setting for it. */
+(() => {
+  if (!new URLSearchParams(location.search).has("noAntialias")) return;
+  const getContext = HTMLCanvasElement.prototype.getContext;
+  HTMLCanvasElement.prototype.getContext = function (kind, options) {
+    if (kind === "webgl" || kind === "webgl2") options = Object.assign({}, options, { antialias: false });
+    return getContext.call(this, kind, options);
+  };
+})();
+</script>"""
+
+
+def _with_software_gl_settings(page: bytes) -> bytes:
+    """viser's client page with :data:`_SOFTWARE_GL_SCRIPT` first in its head (before viser's code runs)."""
+    head = page.find(b"<head>")
+    if head < 0:
+        raise SceneError("viser's client page has no <head>: cannot add the software-GL settings")
+    at = head + len(b"<head>")
+    return page[:at] + _SOFTWARE_GL_SCRIPT + page[at:]
+
+
 def mount_viser(app: FastAPI, scene: RobotScene, *, allowed_origins: tuple[str, ...] = ()) -> None:
     """Add ``GET /viser/`` and the ``WS /viser/ws`` relay to viser's loopback port.
 
@@ -77,7 +101,7 @@ def mount_viser(app: FastAPI, scene: RobotScene, *, allowed_origins: tuple[str, 
             (``scene.port`` is read per connection, so the routes may be added earlier).
         allowed_origins: extra WebSocket origins besides the console's own host.
     """
-    page = VISER_CLIENT.read_bytes()
+    page = _with_software_gl_settings(VISER_CLIENT.read_bytes())
     allowed = frozenset(allowed_origins)
 
     @app.get("/viser/", include_in_schema=False)

@@ -87,6 +87,22 @@ def test_3d_view_renders_the_platform(open_page: Any) -> None:
         page.wait_for_timeout(500)
 
 
+def test_3d_view_without_a_gpu_draws_fewer_pixels_without_multisampling(open_page: Any) -> None:
+    """With software WebGL (this machine) the page asks the 3D view for pixel ratio 0.6 and no
+    antialiasing, and viser's WebGL context is made so."""
+    page = open_page(view3d=True)
+    page.frame_locator("#viser-frame").locator("canvas").first.wait_for(state="visible")
+    src = page.locator("#viser-frame").get_attribute("src") or ""
+    assert "fixedDpr=0.6" in src and "noAntialias" in src, src
+    frame = page.frame("viser")
+    assert frame is not None
+    attributes = frame.evaluate("""() => {
+        const c = [...document.querySelectorAll('canvas')].sort((a, b) => b.width * b.height - a.width * a.height)[0];
+        const gl = c.getContext('webgl2') || c.getContext('webgl');
+        return gl ? gl.getContextAttributes() : null; }""")
+    assert attributes is not None and attributes["antialias"] is False, attributes
+
+
 def test_plots_update_from_the_stream(open_page: Any) -> None:
     """The plots' data grows as samples stream in."""
     page = open_page()

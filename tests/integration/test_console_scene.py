@@ -130,6 +130,8 @@ def test_client_page_is_offline(console: Console) -> None:
         page = response.read().decode()
     assert "<title>Viser</title>" in page
     assert len(page) > 100_000  # the whole client, not a loader
+    # the software-GL settings run first in the head, before viser's own code
+    assert page.index('has("noAntialias")') < page.index("<title>Viser</title>")
     urls = set(re.findall(r"https?://[^\s\"'<>)]+", page))
     assert urls <= HARMLESS_URLS, urls - HARMLESS_URLS
     assert not re.search(r"<script[^>]+src=|<link[^>]+stylesheet[^>]+href=[\"']?(https?:)?//", page)
