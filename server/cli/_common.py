@@ -33,20 +33,12 @@ def load_robot_arg(args: argparse.Namespace):
     return load_robot(args.robot)
 
 
-def _clean(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    return value
-
-
 def emit(payload: dict[str, Any], *, as_json: bool, text: str) -> None:
     """Print ``payload`` as JSON (``--json``) or ``text`` for people."""
     if as_json:
-        print(json.dumps(_clean(payload), indent=2))
+        from server.model.params import json_safe
+
+        print(json.dumps(json_safe(payload), indent=2))
     else:
         print(text)
 

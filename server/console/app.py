@@ -38,6 +38,7 @@ from server.console.service import LoopService
 from server.console.stream import StreamHub
 from server.control.link import commands
 from server.errors import LeaseError, NotReadyError, Prs3Error, SharedStateError
+from server.model.params import json_safe
 from server.model.workspace import REASONS, workspace_map
 
 __all__ = ["WEB_DIR", "create_app"]
@@ -77,15 +78,6 @@ def _bearer(request: Request) -> str | None:
     return value.strip() if scheme.lower() == "bearer" and value.strip() else None
 
 
-def _clean(value: Any) -> Any:
-    """JSON-able data with non-finite floats as null (JSON has no inf)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    return value
 
 
 def _unit(loc: tuple[Any, ...]) -> str:
@@ -259,7 +251,7 @@ def create_app(service: LoopService, token: OperatorToken, *, config: ConsoleCon
     def get_robot() -> dict[str, Any]:
         """Robot geometry and limits (``params`` as ``prs3 config --json``)."""
         p = service.robot.params
-        return _clean({"params": p.to_dict(), "home": [p.geometry.home_heave, 0.0, 0.0],
+        return json_safe({"params": p.to_dict(), "home": [p.geometry.home_heave, 0.0, 0.0],
                        "home_sliders": np.asarray(service.robot.home.sliders).tolist(),
                        "stroke": list(p.geometry.stroke),
                        "max_slider_speed": p.drive.max_speed * p.drive.screw_lead / (2.0 * math.pi),
@@ -269,7 +261,7 @@ def create_app(service: LoopService, token: OperatorToken, *, config: ConsoleCon
     @app.get("/api/controllers", tags=["state"])
     def get_controllers() -> dict[str, Any]:
         """Every law with its gains: name, unit, default, bounds, ``stable_upper`` (as ``prs3 controllers --json``)."""
-        return _clean({"period": service.period, "controllers": service.catalog()})
+        return json_safe({"period": service.period, "controllers": service.catalog()})
 
     @app.get("/api/workspace", response_model=models.WorkspaceAnswer, tags=["state"])
     def get_workspace(heave: Annotated[float | None, Query(description="heave [m] (default: home)")] = None,
@@ -438,7 +430,7 @@ def console_status(service: LoopService, lease: Lease, *, operator: bool, holds:
     """The :class:`~server.console.models.ConsoleStatus` of the console, as plain data."""
     status = service.loop_status()
     info = lease.info()
-    return _clean({"phase": service.phase, "progress": service.progress(), "error": service.error,
+    return json_safe({"phase": service.phase, "progress": service.progress(), "error": service.error,
                    "loop": status.to_dict() if status is not None else None,
                    "lease": info.to_dict() if info is not None else None,
                    "you": {"operator": operator, "holds_lease": holds}, "estops": service.estops()[-10:],

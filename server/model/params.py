@@ -32,11 +32,27 @@ __all__ = [
     "Safety",
     "Workspace",
     "default_robot_path",
+    "json_safe",
     "load_params",
     "params_from_dict",
 ]
 
 Range = tuple[float, float]
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` (nested dicts, lists and tuples) with every non-finite float as None: JSON has
+    no inf or NaN, and robot parameters carry unbounded ranges (``to_dict()`` output, the
+    command line's ``--json`` and the console's API)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
 Int3 = tuple[int, int, int]

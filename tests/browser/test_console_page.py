@@ -28,21 +28,28 @@ def wait_sample(page: Any, expression: str, timeout: float = 20_000) -> None:
                            timeout=timeout)
 
 
-def test_page_loads_with_the_network_cut_off(browser: Any, console: Console) -> None:
-    """The page, its plots, its stream and its 3D view need nothing but the console's own origin."""
-    origin = console.url.rstrip("/")
-    context = browser.new_context(viewport={"width": 1440, "height": 900})
+def cut_off_beyond(context: Any, url: str) -> list[str]:
+    """Cut ``context`` off from everything but the console at ``url``; the list fills with every
+    address beyond it that was tried (and refused)."""
+    origin = url.rstrip("/")
     outside: list[str] = []
 
     def route(r: Any) -> None:
-        url = r.request.url
-        if url == origin or url.startswith(origin + "/"):
+        target = r.request.url
+        if target == origin or target.startswith(origin + "/"):
             r.continue_()
-        else:  # the network beyond the console is cut off; remember that it was tried
-            outside.append(url)
+        else:
+            outside.append(target)
             r.abort()
 
     context.route("**/*", route)
+    return outside
+
+
+def test_page_loads_with_the_network_cut_off(browser: Any, console: Console) -> None:
+    """The page, its plots, its stream and its 3D view need nothing but the console's own origin."""
+    context = browser.new_context(viewport={"width": 1440, "height": 900})
+    outside = cut_off_beyond(context, console.url)
     try:
         page = context.new_page()
         sockets: list[str] = []
@@ -54,7 +61,7 @@ def test_page_loads_with_the_network_cut_off(browser: Any, console: Console) -> 
         frame.locator("canvas").first.wait_for(state="visible")
         page.wait_for_timeout(2000)  # let the 3D view fetch whatever it fetches
         assert outside == [], f"requests beyond the console's origin: {outside}"
-        ws_origin = "ws" + origin[len("http"):]
+        ws_origin = "ws" + console.url.rstrip("/")[len("http"):]
         assert any(u == ws_origin + "/api/stream" for u in sockets), sockets
         assert all(u.startswith(ws_origin + "/") for u in sockets), sockets
         assert page.evaluate("() => typeof window.prs3.plots().pose.setData") == "function"
@@ -193,7 +200,8 @@ def test_jog_stops_when_the_page_loses_focus(console: Console, open_page: Any) -
     page.keyboard.down("KeyW")
     console.wait(lambda s: s["source"] == "jog", "jogging")
     page.evaluate("() => window.dispatchEvent(new Event('blur'))")
-    console.wait(lambda s: s["source"] != "jog", "the jog ends on blur")
+    after = console.wait(lambda s: s["source"] != "jog", "the jog ends on blur")
+    assert after["source"] != "jog" and after["state"] in ("ready", "running"), after
     page.keyboard.up("KeyW")
 
 
@@ -328,19 +336,8 @@ def test_a_second_operator_sees_the_holder_and_takes_control_only_explicitly(con
 
 def test_api_docs_render_offline(browser: Any, console: Console) -> None:
     """/docs renders every endpoint of the OpenAPI 3.1 schema with nothing fetched beyond the console."""
-    origin = console.url.rstrip("/")
     context = browser.new_context(viewport={"width": 1280, "height": 900})
-    outside: list[str] = []
-
-    def route(r: Any) -> None:
-        url = r.request.url
-        if url == origin or url.startswith(origin + "/"):
-            r.continue_()
-        else:
-            outside.append(url)
-            r.abort()
-
-    context.route("**/*", route)
+    outside = cut_off_beyond(context, console.url)
     try:
         page = context.new_page()
         page.goto(console.url + "docs")

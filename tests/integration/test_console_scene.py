@@ -25,30 +25,12 @@ from viser import _messages as viser_messages
 
 from server.console.relay import client_message_type, mount_viser
 from server.console.scene import RobotScene
+from tests._async import run_async
 from tests.unit.test_console_scene import ROBOT, Source, make_sample
 
 SUBPROTOCOL = f"viser-v{viser.__version__}"
 HARMLESS_URLS = {"http://www.w3.org/2000/svg"}
 """URLs the client page may name without fetching them (an XML namespace)."""
-
-def run_async(coro: Any) -> Any:
-    """``asyncio.run`` on a thread of its own: the browser tests' Playwright (a session fixture) keeps an
-    event loop running on the main thread, and asyncio.run refuses to start beside it."""
-    result: dict[str, Any] = {}
-
-    def target() -> None:
-        try:
-            result["value"] = asyncio.run(coro)
-        except BaseException as exc:
-            result["error"] = exc
-
-    thread = threading.Thread(target=target)
-    thread.start()
-    thread.join()
-    if "error" in result:
-        raise result["error"]
-    return result.get("value")
-
 
 
 @dataclass

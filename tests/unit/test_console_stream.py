@@ -4,35 +4,15 @@ from __future__ import annotations
 
 import asyncio
 import json
-import threading
-from typing import Any
 
 import numpy as np
 
 from server.console.stream import StreamHub, sample_frame
 from server.control.link.shm import RECORD_DTYPE
+from tests._async import run_async
 
 KEYS = {"type", "index", "t", "published", "pose", "pose_ref", "sliders", "slider_ref", "errors", "velocity", "volts",
         "state", "controller", "flags", "saturated", "late_cycle"}
-
-def run_async(coro: Any) -> Any:
-    """``asyncio.run`` on a thread of its own: the browser tests' Playwright (a session fixture) keeps an
-    event loop running on the main thread, and asyncio.run refuses to start beside it."""
-    result: dict[str, Any] = {}
-
-    def target() -> None:
-        try:
-            result["value"] = asyncio.run(coro)
-        except BaseException as exc:
-            result["error"] = exc
-
-    thread = threading.Thread(target=target)
-    thread.start()
-    thread.join()
-    if "error" in result:
-        raise result["error"]
-    return result.get("value")
-
 
 
 def _record(index: int) -> np.void:
