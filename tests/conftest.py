@@ -2,10 +2,23 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from server.model import Robot, load_robot
+
+
+@pytest.fixture(scope="session", autouse=True)
+def prs3_data_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """``PRS3_DATA_DIR`` is a temporary directory for the whole suite (subprocesses inherit it): no
+    test writes a runs catalog or run file into the user's data directory."""
+    path = tmp_path_factory.mktemp("prs3-data")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("PRS3_DATA_DIR", str(path))
+        yield path
 
 
 @pytest.fixture(scope="session")

@@ -20,6 +20,7 @@ from server.cli._common import (
     load_robot_arg,
     writable_dir,
 )
+from server.cli.runs import add_data_dir_argument, catalogue_files
 
 __all__ = ["register"]
 
@@ -57,6 +58,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cycles", type=float, default=6.0, help="sweep: sine periods per run (6)")
     p.add_argument("--points", type=int, default=10, help="sweep: number of frequencies (10)")
     add_robot_argument(p)
+    add_data_dir_argument(p)
     p.set_defaults(func=_run)
 
 
@@ -134,8 +136,18 @@ def _run(args: argparse.Namespace) -> int:
             written["model"] = [str(saved)]
     except (Prs3Error, ValueError) as exc:
         return fail(str(exc), as_json=args.json, reason=type(exc).__name__)
-    payload = {**result.as_dict(), "out": str(out), "files": written}
-    emit(payload, as_json=args.json, text=_text(result, out))
+    spec = f"experiment {args.name} period={period!r} duration={args.duration!r} cycles={args.cycles!r} " \
+           f"points={args.points!r} seed={args.seed}"
+    runs = [(log, spec, f"prs3 experiment {args.name} --out {out}", (f"experiment:{args.name}",))
+            for log in written.get("logs", [])]
+    ids, problem = catalogue_files(args.data_dir, runs, kind="experiment")
+    if problem:
+        import sys
+
+        print(f"warning: {problem}", file=sys.stderr)
+    payload = {**result.as_dict(), "out": str(out), "files": written, "catalog": ids}
+    emit(payload, as_json=args.json, text=_text(result, out) + f"\n{len(ids)} runs added to the runs catalog "
+         "(prs3 runs list --kind experiment)")
     return 0
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from server.cli._common import (
@@ -15,6 +16,7 @@ from server.cli._common import (
     load_robot_arg,
     writable_file,
 )
+from server.cli.runs import add_data_dir_argument
 
 __all__ = ["register"]
 
@@ -27,6 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--periods", type=int, default=12, help="excitation periods to run")
     p.add_argument("--force-noise", type=float, default=0.01, help="relative drive-force noise (0.01 = 1%%)")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
+    add_data_dir_argument(p)
     p.set_defaults(func=_run)
 
 
@@ -42,9 +45,10 @@ def _run(args: argparse.Namespace) -> int:
     res = identify(robot, seed=args.seed, periods=args.periods, force_noise=args.force_noise)
     out = res.save(Path(args.out), robot)
     s = res.settings
+    ids, problem = _catalogue(args, res, out)
     if args.json:
         print(json.dumps({
-            "model_file": str(out), "condition_number": res.estimate.condition,
+            "model_file": str(out), "catalog": ids, "condition_number": res.estimate.condition,
             "validation_force_rms_percent": res.validation_error_percent, "settings": s,
             "parameters": [{"name": r.name, "combination": r.combination, "true": r.true, "estimate": r.estimate,
                             "std": r.std, "relative_error": r.relative_error, "share": r.contribution,
@@ -61,4 +65,31 @@ def _run(args: argparse.Namespace) -> int:
     print(f"validation on another trajectory: force RMS error {res.validation_rms_error:.4g} N = "
           f"{res.validation_error_percent:.3f}% of the RMS force {res.validation_rms_force:.4g} N")
     print(f"model written to {out}")
+    print(f"runs catalogued: {', '.join(ids) or 'none'}" + (f" ({problem})" if problem else ""))
     return 0
+
+
+def _catalogue(args: argparse.Namespace, res, model_file: Path) -> tuple[list[str], str]:
+    """The excitation and validation runs as run files in the runs catalog (kind identification)."""
+    from server.errors import Prs3Error
+    from server.experiments.output import write_log
+    from server.runs.catalog import Catalog, trajectory_key
+
+    ids: list[str] = []
+    s = res.settings
+    spec = (f"identification seed={s['seed']} periods={s['periods']} harmonics={s['harmonics']} "
+            f"base_frequency={s['base_frequency_hz']!r} period={s['period_s']!r}")
+    try:
+        with Catalog(args.data_dir) as catalog:
+            for name, log in res.runs.items():
+                run_id, path = catalog.new_run_path()
+                text = f"identification {name} run ({spec.removeprefix('identification ')})"
+                write_log(log, path, trajectory=text)
+                entry = catalog.add(path, kind="identification", run_id=run_id,
+                                    trajectory_key=trajectory_key(f"{spec} {name}"),
+                                    note=f"prs3 identify --out {model_file}", tags=("identification",))
+                ids.append(entry.id)
+    except (Prs3Error, OSError) as exc:
+        print(f"warning: not all identification runs catalogued: {exc}", file=sys.stderr)
+        return ids, str(exc)
+    return ids, ""

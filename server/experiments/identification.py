@@ -128,4 +128,5 @@ def identify(robot: Robot, *, seed: int = 0, periods: int = 12, force_noise: flo
                 "identified": sum(r.identified for r in rows),
                 "encoder_counts_per_metre": robot.params.drive.counts_per_metre,
                 "dac_bits": robot.params.drive.dac_bits}
-    return IdentificationResult(base, est, rows, exc, planned, err, math.sqrt(float(np.mean(fv ** 2))), settings)
+    return IdentificationResult(base, est, rows, exc, planned, err, math.sqrt(float(np.mean(fv ** 2))), settings,
+                                runs={"excitation": log, "validation": vlog})

@@ -97,6 +97,8 @@ class IdentificationResult:
         excitation: the trajectory used; its optimised (planned) condition number.
         validation_rms_error, validation_rms_force: on the validation run [N].
         settings: the run's conditions.
+        runs: the closed-loop runs behind it by name (``"excitation"``, ``"validation"``), as
+            :class:`~server.control.runtime.runner.RunLog` (for run files and the runs catalog).
     """
 
     base: BaseParameters
@@ -107,6 +109,7 @@ class IdentificationResult:
     validation_rms_error: float
     validation_rms_force: float
     settings: dict[str, Any] = field(default_factory=dict)
+    runs: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def validation_error_percent(self) -> float:
