@@ -18,7 +18,8 @@ from server.errors import Prs3Error
 __all__ = ["build_parser", "main"]
 
 # Module (under server.cli) per command group, in the order `prs3 --help` lists them.
-_COMMAND_MODULES: tuple[str, ...] = ("config", "kinematics", "identify", "controllers", "experiment", "bench", "serve")
+_COMMAND_MODULES: tuple[str, ...] = ("config", "kinematics", "identify", "controllers", "experiment", "runs", "twin",
+                                     "bench", "serve")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -21,6 +21,7 @@ BENCHMARKS: dict[str, str] = {
     "loop": "control process jitter, overruns, compute and memory; bare timer loop alongside",
     "sim": "virtual robot x real time at 1 kHz, dynamics per-call costs, MuJoCo alongside",
     "supervision": "per-cycle plumbing: hardware interface, supervisor, workspace check, jog, shared state, commands",
+    "twin": "digital twin speed with 1 and all workers, sweep runs per minute, the loop idle and beside sweeps",
 }
 
 
@@ -36,7 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rounds", type=int, default=None,
                    help="loop: let the bare timer loop and the two loop phases take turns in this many rounds; "
                         "abuse: run every pattern this many times, order rotating; "
-                        "console: let turns with 0 and with --viewers viewers alternate in this many rounds")
+                        "console: let turns with 0 and with --viewers viewers alternate in this many rounds; "
+                        "twin: rounds of the twin figures and of the loop's idle and sweep turns")
     p.add_argument("--viewers", type=int, default=None,
                    help="console: WebSocket clients of the stream in a loaded turn, besides the browser (default 10)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -77,15 +79,15 @@ def _run(args: argparse.Namespace) -> int:
     if args.name == "console":
         options["robot_file"] = args.robot
     if args.rounds is not None:
-        if args.name not in ("abuse", "console", "loop"):
-            print(f"prs3 bench: --rounds applies to the abuse, console and loop benchmarks, not {args.name!r}",
+        if args.name not in ("abuse", "console", "loop", "twin"):
+            print(f"prs3 bench: --rounds applies to the abuse, console, loop and twin benchmarks, not {args.name!r}",
                   file=sys.stderr)
             return 2
         if not 1 <= args.rounds <= 100:
             print(f"prs3 bench: --rounds = {args.rounds} must be an integer in [1, 100]", file=sys.stderr)
             return 2
         seconds = args.seconds if args.seconds is not None else _seconds_default(args.name) or 0.0
-        if args.name in ("console", "loop") and seconds / args.rounds < _SECONDS[0]:
+        if args.name in ("console", "loop", "twin") and seconds / args.rounds < _SECONDS[0]:
             print(f"prs3 bench: --seconds / --rounds = {seconds / args.rounds:g} [s] must be >= {_SECONDS[0]:g} "
                   "(each condition's turn)", file=sys.stderr)
             return 2

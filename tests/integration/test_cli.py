@@ -128,7 +128,7 @@ def test_console_script_runs():
 
 @pytest.mark.parametrize(("argv", "pattern"), [
     (["bench", "kinematics", "--seconds", "1"],
-     r"--seconds applies to the abuse, console, control, loop, sim benchmarks, not 'kinematics'"),
+     r"--seconds applies to the abuse, console, control, loop, sim, twin benchmarks, not 'kinematics'"),
     (["bench", "loop", "--seconds", "0"], r"--seconds = 0 \[s\] must be in \[0.5, 3600\]"),
     (["bench", "sim", "--seconds", "nan"], r"--seconds = nan \[s\] must be finite"),
     (["bench", "loop", "--seconds", "1", "--rounds", "10"], r"--seconds / --rounds = 0.1 \[s\] must be >= 0.5"),
