@@ -3,6 +3,8 @@
 // otherwise (_deg, _dps, _hz, _s); the page shows mm and deg.
 
 import uPlot from "./vendor/uplot/uPlot.esm.js";
+import { initRuns } from "./runs.js";
+import { initTwin } from "./twin.js";
 
 const $ = (id) => document.getElementById(id);
 const DEG = 180 / Math.PI;
@@ -614,6 +616,7 @@ function connect() {
     if (m.type === "sample") onSample(m);
     else if (m.type === "status") applyStatus(m);
     else if (m.type === "hello") S.hello = m;
+    else if (m.type === "replay" && runsPanel) runsPanel.onReplay(m);
   };
   ws.onclose = () => {
     setConn("offline", `offline · retry in ${(backoff / 1000).toFixed(1)} s`);
@@ -1035,9 +1038,11 @@ function isTextEntry(el) {
 }
 
 function onKeyDown(e) {
-  // Escape always stops; Space stops everywhere except inside the one free-text field (the
-  // operator's name), and never activates the focused button instead.
-  if (e.key === "Escape" || (e.code === "Space" && e.target.id !== "opname")) {
+  // Escape always stops; Space stops everywhere except inside the free-text fields (the
+  // operator's name; the runs panel's search, tags and note: [data-free-text]), and never
+  // activates the focused button instead.
+  const freeText = e.target.id === "opname" || (e.target.dataset && "freeText" in e.target.dataset);
+  if (e.key === "Escape" || (e.code === "Space" && !freeText)) {
     e.preventDefault();
     e.stopPropagation();
     if (!e.repeat) estop(e.key === "Escape" ? "Escape key (console page)" : "Space key (console page)");
@@ -1113,4 +1118,7 @@ async function renewLease() {
 
 // For the browser tests and for debugging from the console: read-only views of the page state.
 window.prs3 = { state: S, plots: () => plots, buffers: () => buf, clientId };
+// the Runs panel (web/runs.js) and the Twin panel (web/twin.js)
+const runsPanel = initRuns({ api, feedback, command, state: S, uPlot, css, REASONS });
+initTwin({ api, feedback, command, state: S, trajectoryRequest, pollStatus, REASONS });
 start();

@@ -3,7 +3,8 @@
 Prints one line ``console: http://HOST:PORT/`` and one saying where the operator token is
 (its file, never the token), then runs until Ctrl-C or SIGTERM: the platform is parked,
 0 V written and the amplifiers switched off, the recording closed and the ports freed.
-Runs are recorded into ``--data-dir`` (default ``./runs/console/``).
+Every motion is recorded as a run in the runs catalog of ``--data-dir`` (default
+``$PRS3_DATA_DIR`` or the user's data directory; ``prs3 runs list`` reads it).
 """
 
 from __future__ import annotations
@@ -27,7 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="operator token file (default ~/.config/prs3/token; created mode 0600 on the first start; "
                         "PRS3_TOKEN overrides)")
     p.add_argument("--data-dir", metavar="DIR", default=None,
-                   help="where the runs are recorded (default ./runs/console/)")
+                   help="data directory: the runs catalog (DIR/catalog.sqlite, read by prs3 runs) and every "
+                        "motion's run file (DIR/runs/); default $PRS3_DATA_DIR, else the user's data directory "
+                        "(~/.local/share/prs3)")
     p.add_argument("--no-realtime", action="store_true", help="run the loop without real-time settings")
     p.add_argument("--loop-name", default="prs3_console",
                    help="the control loop's shared-state name (default prs3_console; another one runs a second "

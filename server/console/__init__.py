@@ -5,6 +5,9 @@
 - :mod:`~server.console.models`: the wire models (REST and stream);
 - :mod:`~server.console.service`: :class:`LoopService`, the console's handle on the loop;
 - :mod:`~server.console.stream`: :class:`StreamHub`, one shared-memory reader for every page;
+- :mod:`~server.console.runs_api`: the runs catalog, compare, export and replay endpoints;
+- :mod:`~server.console.replay`: the replay clock and the replay robot's poses;
+- :mod:`~server.console.twin_api`: the digital-twin and gain-sweep endpoints;
 - :mod:`~server.console.app`: :func:`create_app`;
 - :mod:`~server.console.runner`: :class:`ConsoleRuntime` (in-process) and :func:`run_console`.
 """

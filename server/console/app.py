@@ -34,8 +34,11 @@ from fastapi.staticfiles import StaticFiles
 from server.console import models
 from server.console.auth import Lease, OperatorToken, token_matches
 from server.console.config import ConsoleConfig
+from server.console.replay import FRAME_INTERVAL, ReplayManager
+from server.console.runs_api import RunsContext, runs_router
 from server.console.service import LoopService
 from server.console.stream import StreamHub
+from server.console.twin_api import TwinService, twin_router
 from server.control.link import commands
 from server.errors import LeaseError, NotReadyError, Prs3Error, SharedStateError
 from server.model.params import json_safe
@@ -167,6 +170,13 @@ def create_app(service: LoopService, token: OperatorToken, *, config: ConsoleCon
 
     stream = hub or StreamHub(service, viewer_status, rate=cfg.stream_rate)
     service.on_change(stream.poke)
+    # runs, replay and twin (server/console/runs_api.py, replay.py, twin_api.py)
+    runs = RunsContext(service)
+    replay = ReplayManager()
+    twin = TwinService(service, runs)
+    stream.add_frames(replay.stream_frame, FRAME_INTERVAL)
+    if scene is not None and hasattr(scene, "set_replay"):
+        scene.set_replay(replay.scene_pose)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -175,6 +185,10 @@ def create_app(service: LoopService, token: OperatorToken, *, config: ConsoleCon
             yield
         finally:
             stream.close()
+            if scene is not None and hasattr(scene, "set_replay"):
+                scene.set_replay(None)
+            await asyncio.to_thread(twin.close)
+            runs.close()
 
     app = FastAPI(title="prs3 operator console", version="1", docs_url=None, redoc_url=None, lifespan=lifespan,
                   description="Control of a 3-PRS parallel robot: status, commands, trajectories, jog, e-stop. "
@@ -183,6 +197,8 @@ def create_app(service: LoopService, token: OperatorToken, *, config: ConsoleCon
     app.state.lease = lease
     app.state.hub = stream
     app.state.service = service
+    app.state.replay = replay
+    app.state.twin = twin
     app.add_middleware(_BodyLimit, limit=models.MAX_BODY_BYTES)
 
     @app.exception_handler(RequestValidationError)
@@ -393,6 +409,10 @@ def create_app(service: LoopService, token: OperatorToken, *, config: ConsoleCon
         finally:
             stream.unsubscribe(q)
             receiver.cancel()
+
+    # -- runs, replay, twin ---------------------------------------------------------------------------
+    app.include_router(runs_router(runs, replay, authorized))
+    app.include_router(twin_router(twin, authorized))
 
     # -- the page and the docs ------------------------------------------------------------------------
     _mount_scene(app, scene, cfg.allowed_origins)

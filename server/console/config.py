@@ -21,12 +21,11 @@ def default_token_file() -> Path:
 
 
 def default_data_dir() -> Path:
-    """Where the console records its runs by default: ``./runs/console/`` under the current directory.
+    """Where the console keeps its runs catalog and run files by default: ``$PRS3_DATA_DIR``, else the
+    user's data directory (:func:`server.runs.paths.default_data_dir`, ``~/.local/share/prs3`` on Linux)."""
+    from server.runs.paths import default_data_dir as runs_data_dir
 
-    Beside the other run files prs3 writes (``runs/`` at the top of a checkout is git-ignored),
-    so that an operator finds the recording of a session where they started it.
-    """
-    return Path.cwd() / "runs" / "console"
+    return runs_data_dir()
 
 
 @dataclass(frozen=True)
@@ -40,14 +39,16 @@ class ConsoleConfig:
         model_file: identified model (None: the nominal dynamics).
         backend: ``"sim"`` or ``"comedi"``; None = the robot file's ``[hardware] backend``.
         token_file: the operator token's file (None: :func:`default_token_file`).
-        data_dir: where runs are recorded (None: :func:`default_data_dir`).
+        data_dir: the runs catalog (``catalog.sqlite``) and run files (``runs/``) (None: :func:`default_data_dir`).
         loop_name: the control loop's shared-state name.
         realtime: run the loop with real-time settings (SCHED_FIFO, mlock, ...).
         stream_rate: WebSocket sample frames per second [Hz], independent of the loop rate.
         lease_timeout: without a renewal from its holder for this long the lease is free [s].
         jog_hold: a jog command moves for this long unless renewed (the dead-man) [s].
         allowed_origins: extra WebSocket origins besides the console's own (``http://host:port``).
-        record: record the loop's samples into a run file in ``data_dir`` while it runs.
+        record: record every motion of the loop into its own run in ``data_dir``'s catalog.
+        retention_runs: keep at most this many runs (the oldest unpinned removed first at start; None: all).
+        retention_bytes: keep at most this many bytes of run files, likewise [bytes] (None: no bound).
         startup_timeout: longest the loop may take to start (kernels compiled the first time) [s].
         park_timeout: at shutdown, longest wait for the platform to park before 0 V [s].
     """
@@ -68,6 +69,8 @@ class ConsoleConfig:
     record: bool = True
     startup_timeout: float = 300.0
     park_timeout: float = 30.0
+    retention_runs: int | None = None
+    retention_bytes: int | None = None
 
     def __post_init__(self) -> None:
         """Validate every field; a ConfigError names the field, its unit and the bound."""
@@ -95,6 +98,10 @@ class ConsoleConfig:
         _number(self, "jog_hold", "s", 0.02, 5.0)
         _number(self, "startup_timeout", "s", 1.0, 3600.0)
         _number(self, "park_timeout", "s", 0.0, 600.0)
+        for key, unit, low in (("retention_runs", "", 1), ("retention_bytes", "bytes", 1 << 20)):
+            value = getattr(self, key)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < low):
+                _fail(key, value, unit, f"None or an integer >= {low}")
         origins = self.allowed_origins
         if isinstance(origins, str) or not all(isinstance(o, str) and o for o in origins):
             _fail("allowed_origins", origins, "", "a sequence of origins like 'http://host:port'")
@@ -107,7 +114,7 @@ class ConsoleConfig:
 
     @property
     def data_path(self) -> Path:
-        """The recording directory in use."""
+        """The data directory in use (the runs catalog and run files)."""
         return Path(self.data_dir) if self.data_dir is not None else default_data_dir()
 
 

@@ -15,9 +15,11 @@ from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = ["CommandResult", "ConsoleStatus", "ControllerRequest", "EStopRecord", "EStopRequest", "EmptyRequest",
            "FIELD_UNITS", "GainsRequest", "HelloFrame", "HomeRequest", "JogRequest", "LeaseRequest", "LeaseState",
-           "MAX_BODY_BYTES", "MultiSineRequest", "PointToPointRequest", "Progress", "RobotInfo", "SampleFrame",
-           "SineComponentRequest", "SineRequest", "TrajectoryPreview", "TrajectoryRequest", "Violation",
-           "WorkspaceAnswer", "You"]
+           "MAX_BODY_BYTES", "MAX_REPLAY_SPEED", "MIN_REPLAY_SPEED", "MismatchRequest", "MultiSineRequest",
+           "PointToPointRequest", "Progress", "ReplayFrame", "ReplayRequest", "ReplaySeekRequest", "ReplaySpeedRequest",
+           "RobotInfo", "RunPatch", "SampleFrame", "SineComponentRequest", "SineRequest", "SweepRequest",
+           "TrajectoryPreview", "TrajectoryRequest", "TwinRequest", "Violation", "WorkspaceAnswer", "You",
+           "describe_trajectory", "trajectory_key"]
 
 MAX_BODY_BYTES = 65536
 """Largest request body accepted [bytes] (a larger one is 413 before it is parsed)."""
@@ -43,7 +45,8 @@ FIELD_UNITS: dict[str, str] = {
     "heave_m": "m", "roll_deg": "deg", "pitch_deg": "deg", "duration_s": "s", "max_speed_mps": "m/s",
     "heave_mps": "m/s", "roll_dps": "deg/s", "pitch_dps": "deg/s", "frequency_hz": "Hz", "phase_deg": "deg",
     "amplitude": "m for heave, deg for roll/pitch", "offset": "m for heave, deg for roll/pitch", "cycles": "cycles",
-    "gains": "the gain's unit (GET /api/controllers)",
+    "gains": "the gain's unit (GET /api/controllers)", "speed": "× real time", "t_s": "s", "payload_kg": "kg",
+    "friction_scale": "× the model's friction", "samples": "runs",
 }
 """Unit of each request field by name (quoted by the 422 messages)."""
 
@@ -150,6 +153,118 @@ class MultiSineRequest(BaseModel):
 
 TrajectoryRequest = Annotated[PointToPointRequest | SineRequest | MultiSineRequest, Field(discriminator="kind")]
 """A trajectory to preview or run, discriminated by ``kind``."""
+
+
+def trajectory_key(request: BaseModel) -> str:
+    """The catalog's key of a trajectory request: :func:`server.runs.catalog.trajectory_key` of its
+    JSON dump (defaults filled in; canonical JSON with sorted keys, hashed).
+
+    Two requests with the same fields have the same key, so the catalog finds the earlier runs
+    of "the same trajectory" by it, real and twin (it is relative to the pose it starts from,
+    as the request is).
+    """
+    from server.runs.catalog import trajectory_key as catalog_key
+
+    return catalog_key(request.model_dump(mode="json"))
+
+
+def describe_trajectory(request: BaseModel) -> str:
+    """A trajectory request in words, its kind and every parameter given (the catalog's
+    ``trajectory`` of a real run and of its twin run alike)."""
+    dump = request.model_dump(mode="json")
+    kind = dump.pop("kind", "trajectory")
+    parts = []
+    for key, value in dump.items():
+        if value is None:
+            continue
+        if isinstance(value, list):
+            value = "[" + "; ".join(" ".join(f"{k}={v}" for k, v in c.items()) if isinstance(c, dict) else str(c)
+                                    for c in value) + "]"
+        parts.append(f"{key}={value}")
+    return f"console {kind}" + (f": {', '.join(parts)}" if parts else "")
+
+
+# -- runs, replay, twin ---------------------------------------------------------------------------
+MIN_REPLAY_SPEED = 0.1
+"""Slowest replay [× real time]."""
+MAX_REPLAY_SPEED = 10.0
+"""Fastest replay [× real time]."""
+_TAGS = Annotated[list[Annotated[str, Field(min_length=1, max_length=40)]], Field(max_length=16)]
+
+
+class RunPatch(BaseModel):
+    """New tags, note or pin of a catalogued run (a field left out stays as it is)."""
+
+    model_config = _STRICT
+    tags: _TAGS | None = Field(None, description="the run's tags (replace the old ones)")
+    note: str | None = Field(None, max_length=4000, description="free text")
+    pinned: bool | None = Field(None, description="a pinned run is never removed by the retention")
+
+
+class ReplayRequest(BaseModel):
+    """Replay a recorded run in the 3D view (beside the live robot)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    id: str = Field(..., min_length=1, max_length=64, description="the run's catalog id")
+    speed: float = _f("× real time", "replay speed", 1.0, ge=MIN_REPLAY_SPEED, le=MAX_REPLAY_SPEED)
+    t_s: float = _f("s", "start at this time from the run's first sample", 0.0, ge=0.0)
+    play: bool = Field(True, description="start playing at once (False: paused at t_s)")
+
+
+class ReplaySeekRequest(BaseModel):
+    """Move the replay to a time (it keeps playing or pausing)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    t_s: float = _f("s", "time from the run's first sample", ge=0.0)
+
+
+class ReplaySpeedRequest(BaseModel):
+    """Optional body of play: a new speed."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    speed: float | None = _f("× real time", "replay speed", None, ge=MIN_REPLAY_SPEED, le=MAX_REPLAY_SPEED)
+
+
+class MismatchRequest(BaseModel):
+    """How the twin's plant differs from the model the laws use."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    payload_kg: float = _f("kg", "extra payload on the platform", 0.0, ge=0.0, le=50.0)
+    friction_scale: float = _f("× the model's friction", "friction factor", 1.0, ge=0.0, le=10.0)
+    seed: int = Field(0, ge=0, le=2**31 - 1, description="seed of the twin's noise")
+
+
+_GAINS = dict[str, float | Vector3]
+
+
+class TwinRequest(BaseModel):
+    """A trajectory to try on the digital twin, from the robot's present sliders."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    controller: str | None = Field(None, min_length=1, max_length=64,
+                                   description="law (None: the one in charge)")
+    gains: _GAINS | None = _f("the gain's unit (GET /api/controllers)",
+                              "gains (None: the running law's, or the proposed law's defaults)", None, max_length=16)
+    trajectory: TrajectoryRequest
+    mismatch: MismatchRequest | None = None
+
+
+class SweepRequest(BaseModel):
+    """A grid or random search over one law's gains on the twin, ranked by an objective."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    controller: str = Field(..., min_length=1, max_length=64, description="law whose gains are swept")
+    trajectory: TrajectoryRequest
+    gains: _GAINS | None = _f("the gain's unit (GET /api/controllers)",
+                              "the gains not swept (None: the law's defaults)", None, max_length=16)
+    grid: dict[str, Annotated[list[float], Field(min_length=1, max_length=64)]] | None = _f(
+        "the gain's unit (GET /api/controllers)", "gain -> values (every combination runs)", None, max_length=8)
+    random: dict[str, Annotated[list[float], Field(min_length=2, max_length=2)]] | None = _f(
+        "the gain's unit (GET /api/controllers)", "gain -> [low, high] (log-uniform)", None, max_length=8)
+    samples: int = _f("runs", "random samples", 16, ge=1, le=1000)
+    seed: int = Field(0, ge=0, le=2**31 - 1, description="seed of the random search")
+    objective: Literal["rms", "peak_volts", "saturation"] = Field("rms", description="what is ranked (lowest first)")
+    mismatch: MismatchRequest | None = None
 
 
 # -- answers --------------------------------------------------------------------------------------
@@ -264,6 +379,19 @@ class HelloFrame(BaseModel):
     type: Literal["hello"] = "hello"
     stream_rate: float = Field(..., description="sample frames per second [Hz]")
     period: float | None = Field(None, description="control period [s] (None while the loop starts)")
+
+
+class ReplayFrame(BaseModel):
+    """Where the replay is (at most 10 frames a second while one is loaded, one when it stops)."""
+
+    type: Literal["replay"] = "replay"
+    id: str = Field(..., description="the replayed run ('' once stopped)")
+    state: Literal["playing", "paused", "ended", "stopped"] = Field(..., description="replay state")
+    t_s: float = Field(..., description="position from the run's first sample [s]")
+    duration_s: float = Field(..., description="length of the run [s]")
+    speed: float = Field(..., description="replay speed [× real time]")
+    played_s: float = Field(..., description="replay-clock time spent playing since the last start or seek [s]")
+    trajectory_start_s: float | None = Field(None, description="where the trajectory starts in the run [s]")
 
 
 class SampleFrame(BaseModel):

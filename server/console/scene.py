@@ -4,7 +4,10 @@ The scene is drawn once from the robot file's real geometry (the README's Conven
 "Frames"): the base plate, three rails at θ_i = 0°, 120°, 240° about z at radius g with their
 stroke marked, the sliders, the rods (revolute axis to spherical joint), the spherical joints,
 the platform with its frame axes, a semi-transparent ghost of the reference pose and an
-optional trail of the platform origin; z up. Afterwards a thread updates poses only
+optional trail of the platform origin; z up. A second, hidden robot (``/replay``, drawn apart
+from the live one and labelled) shows a recorded run's measured pose and reference ghost while
+a replay is loaded (:meth:`RobotScene.set_replay`, fed by
+:class:`~server.console.replay.ReplayManager`); the live robot keeps updating. Afterwards a thread updates poses only
 (position + wxyz, never a mesh), at most ``rate`` times a second and only when the sample
 changed, each frame inside ``server.atomic()`` so that a browser applies it at once.
 
@@ -31,13 +34,14 @@ import viser
 import viser.transforms as vtf
 from viser import _messages as viser_messages
 
+from server.console.replay import ReplayPose
 from server.control.link.sample import Sample
 from server.errors import ConfigError, KinematicsError, SceneError
 from server.model import kinematics
 from server.model.params import Geometry
 from server.model.robot import Robot
 
-__all__ = ["RAIL_ANGLES", "RobotFrame", "RobotScene", "robot_frame"]
+__all__ = ["RAIL_ANGLES", "REPLAY_OFFSET", "RobotFrame", "RobotScene", "robot_frame"]
 
 _log = logging.getLogger(__name__)
 
@@ -68,6 +72,10 @@ _PLATFORM = (70, 120, 200)
 _STOP = (220, 60, 60)
 _GHOST = (120, 220, 160)
 _TRAIL = (250, 210, 70)
+_REPLAY = (170, 110, 210)  # the replay robot's platform: told apart from the live one at a glance
+REPLAY_OFFSET = 2.7
+"""The replay robot stands this many base reaches (base radius + 5 cm) from the live one, to the
+left of the initial view (perpendicular to its line of sight)."""
 _AMBIENT = 0.7   # hemisphere light intensity (three.js units) in place of the environment map's ambient
 _SEGMENTS = 16   # faces round a cylinder: these are a few pixels wide on screen, viser's default 32 is wasted
 
@@ -169,6 +177,13 @@ class _Handles:
         self.ghost_rods: list[Any] = []
         self.trail_root: Any = None
         self.trail: list[Any] = []
+        self.replay: Any = None           # the replay robot's root frame (offset from the live robot)
+        self.replay_label: Any = None
+        self.replay_platform: Any = None
+        self.replay_sliders: list[Any] = []
+        self.replay_rods: list[Any] = []
+        self.replay_ghost: Any = None
+        self.replay_ghost_rods: list[Any] = []
 
 
 class RobotScene:
@@ -205,6 +220,11 @@ class RobotScene:
         self._trail_last: Array | None = None
         self.frames = 0
         """Pose frames sent since :meth:`start` (a changed sample each)."""
+        self._replay_source: Callable[[], ReplayPose | None] | None = None
+        self._replay_key: tuple[Any, ...] | None = None
+        self._replay_label = ""
+        self.replay_frames = 0
+        """Replay-robot frames sent since :meth:`start`."""
 
     # -- lifecycle ---------------------------------------------------------------------------
     @property
@@ -227,6 +247,7 @@ class RobotScene:
             raise SceneError("RobotScene.start: already started")
         self._stop.clear()
         self._handles, self._last_key, self.frames = _Handles(), None, 0
+        self._replay_key, self._replay_label, self.replay_frames = None, "", 0
         # Port 0: the OS picks a free port; viser reports the one it bound (get_port()).
         # viser prints a banner with its own (loopback) URL; the console prints the one to use.
         with contextlib.redirect_stdout(io.StringIO()):
@@ -308,8 +329,9 @@ class RobotScene:
         # A three-quarter view from the front right of rail 1, the whole stroke in the frame.
         reach = g + 0.05
         server.initial_camera.fov = math.radians(45.0)
-        server.initial_camera.position = (3.9 * reach, -3.3 * reach, geometry.home_heave + 2.5 * reach)
-        server.initial_camera.look_at = (0.0, 0.0, 0.45 * geometry.home_heave)
+        position, look_at = self._camera(False)
+        server.initial_camera.position = position
+        server.initial_camera.look_at = look_at
         server.initial_camera.up = (0.0, 0.0, 1.0)
         size = round(6.0 * reach, 1)
         # Just under the base plate (whose top is the base plane z = 0): no z-fighting with it.
@@ -355,10 +377,157 @@ class RobotScene:
         for i in range(3):
             handles.ghost_rods.append(scene.add_cylinder(f"/ghost_rod{i + 1}", _ROD_RADIUS * 0.9, rod, _GHOST,
                                                          opacity=0.3, radial_segments=_SEGMENTS))
+        self._build_replay(server)
         handles.trail_root = scene.add_frame("/trail", show_axes=False, visible=self._trail_enabled)
         handles.trail = [scene.add_icosphere(f"/trail/p{k}", 0.004, _TRAIL, subdivisions=1, visible=False,
                                              cast_shadow=False, receive_shadow=False)
                          for k in range(_TRAIL_POINTS)]
+
+    def _camera(self, both: bool) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """(position, look-at) of the view: the live robot alone, or (``both``) beside the replay robot."""
+        geometry = self.robot.geometry
+        reach = geometry.base_radius + 0.05
+        look = np.array([0.0, 0.0, 0.45 * geometry.home_heave])
+        eye = np.array([3.9 * reach, -3.3 * reach, geometry.home_heave + 2.5 * reach]) - look
+        if both:
+            look = look + self.replay_offset / 2.0
+            eye = eye * 1.25  # back off: both robots in the frame
+        return tuple(float(v) for v in look + eye), tuple(float(v) for v in look)  # type: ignore[return-value]
+
+    def _frame_view(self, server: viser.ViserServer, both: bool) -> None:
+        """Point every client's camera (and a new client's) at the live robot, or at both robots."""
+        position, look_at = self._camera(both)
+        server.initial_camera.position = position
+        server.initial_camera.look_at = look_at
+        for client in server.get_clients().values():
+            with contextlib.suppress(Exception):  # a client that just left
+                with client.atomic():
+                    client.camera.position = position  # viser moves look_at with the position: set it after
+                    client.camera.look_at = look_at
+
+    @property
+    def replay_offset(self) -> Array:
+        """Where the replay robot's base stands in the live robot's base frame [m]."""
+        reach = self.robot.geometry.base_radius + 0.05
+        # the initial camera looks along (-3.9, 3.3): its left is -(3.3, 3.9) normalised
+        left = -np.array([3.3, 3.9]) / math.hypot(3.3, 3.9)
+        return np.array([*(REPLAY_OFFSET * reach * left), 0.0])
+
+    def _build_replay(self, server: viser.ViserServer) -> None:
+        """The replay robot: base, rails, sliders, rods, platform and ghost under ``/replay`` (hidden)."""
+        geometry = self.robot.geometry
+        g, h, rod = geometry.base_radius, geometry.platform_radius, geometry.rod_length
+        hi = geometry.stroke[1]
+        scene = server.scene
+        handles = self._handles
+        handles.replay = scene.add_frame("/replay", show_axes=False, position=self.replay_offset, visible=False)
+        plate_v, plate_f = _prism(g + 0.05, 0.01, np.linspace(0.0, 2.0 * math.pi, 48, endpoint=False))
+        scene.add_mesh_simple("/replay/base", plate_v, plate_f, color=_STEEL, flat_shading=True,
+                              position=(0.0, 0.0, -0.005))
+        rail_top = hi + 0.04
+        for i, theta in enumerate(RAIL_ANGLES):
+            c, s = math.cos(theta), math.sin(theta)
+            scene.add_cylinder(f"/replay/rail{i + 1}", _RAIL_RADIUS, rail_top, _STEEL, radial_segments=_SEGMENTS,
+                               position=(g * c, g * s, rail_top / 2.0))
+            handles.replay_sliders.append(scene.add_box(f"/replay/slider{i + 1}", _SLIDER, _SLIDER_SIZE,
+                                                        wxyz=_yaw_wxyz(theta),
+                                                        position=(g * c, g * s, float(self.robot.home.sliders[i]))))
+            handles.replay_rods.append(scene.add_cylinder(f"/replay/rod{i + 1}", _ROD_RADIUS, rod, _ROD,
+                                                          radial_segments=_SEGMENTS))
+            handles.replay_ghost_rods.append(scene.add_cylinder(f"/replay/ghost_rod{i + 1}", _ROD_RADIUS * 0.9, rod,
+                                                                _GHOST, opacity=0.3, radial_segments=_SEGMENTS))
+        handles.replay_platform = scene.add_frame("/replay/platform", show_axes=False)
+        plate_v, plate_f = _prism(1.25 * h, _PLATE_THICKNESS, RAIL_ANGLES)
+        scene.add_mesh_simple("/replay/platform/plate", plate_v, plate_f, color=_REPLAY, flat_shading=True,
+                              position=(0.0, 0.0, _PLATE_LIFT))
+        scene.add_frame("/replay/platform/axes", axes_length=0.08, axes_radius=0.003)
+        for i, theta in enumerate(RAIL_ANGLES):
+            scene.add_icosphere(f"/replay/platform/joint{i + 1}", _JOINT_RADIUS, _JOINT, subdivisions=2,
+                                position=(h * math.cos(theta), h * math.sin(theta), 0.0))
+        handles.replay_ghost = scene.add_frame("/replay/ghost", show_axes=False)
+        scene.add_mesh_simple("/replay/ghost/plate", plate_v, plate_f, color=_GHOST, opacity=0.3, side="double",
+                              position=(0.0, 0.0, _PLATE_LIFT))
+        self._replay_label = ""
+
+    def set_replay(self, source: Callable[[], ReplayPose | None] | None) -> None:
+        """Feed the replay robot from ``source`` (None, or a source answering None: it is hidden)."""
+        self._replay_source = source
+
+    @property
+    def replay_visible(self) -> bool:
+        """The replay robot is shown."""
+        root = self._handles.replay
+        return bool(root is not None and root.visible)
+
+    def update_replay(self) -> bool:
+        """Draw the replay source's pose if it changed (hide the robot when there is none); True if sent.
+
+        The pose thread calls this after :meth:`update`; tests call it directly.
+        """
+        with self._update_lock:
+            return self._update_replay()
+
+    def _update_replay(self) -> bool:
+        server = self._server
+        if server is None:
+            raise SceneError("RobotScene.update_replay: the scene is not started")
+        handles = self._handles
+        source = self._replay_source
+        shown = source() if source is not None else None
+        if shown is None:
+            if handles.replay is not None and handles.replay.visible:
+                handles.replay.visible = False
+                self._replay_key = None
+                self._frame_view(server, False)
+                server.flush()
+                return True
+            return False
+        key = (shown.key, shown.label)
+        if key == self._replay_key:
+            return False
+        try:
+            frame = robot_frame(self.robot.geometry, shown.pose)
+        except KinematicsError:  # a NaN pose (not homed in that run): keep the last picture
+            self._replay_key = key
+            return False
+        try:
+            ghost: RobotFrame | None = robot_frame(self.robot.geometry, shown.pose_ref)
+        except KinematicsError:
+            ghost = None
+        with self._lock, server.atomic():
+            if shown.label != self._replay_label:
+                if handles.replay_label is not None:
+                    handles.replay_label.remove()
+                top = self.robot.geometry.stroke[1] + 0.09
+                handles.replay_label = server.scene.add_label("/replay/label", shown.label, position=(0.0, 0.0, top),
+                                                              anchor="bottom-center")
+                self._replay_label = shown.label
+            handles.replay_platform.position = frame.platform_position
+            handles.replay_platform.wxyz = frame.platform_wxyz
+            for i in range(3):
+                # sliders and rods from the inverse kinematics of the recorded pose
+                handles.replay_sliders[i].position = (float(frame.rod_bases[i, 0]), float(frame.rod_bases[i, 1]),
+                                                      float(frame.sliders[i]))
+                handles.replay_rods[i].position = frame.rod_centres[i]
+                handles.replay_rods[i].wxyz = frame.rod_wxyz[i]
+            handles.replay_ghost.visible = ghost is not None
+            if ghost is not None:
+                handles.replay_ghost.position = ghost.platform_position
+                handles.replay_ghost.wxyz = ghost.platform_wxyz
+            for i, rod in enumerate(handles.replay_ghost_rods):
+                rod.visible = ghost is not None
+                if ghost is not None:
+                    rod.position = ghost.rod_centres[i]
+                    rod.wxyz = ghost.rod_wxyz[i]
+            appears = not handles.replay.visible
+            if appears:
+                handles.replay.visible = True
+        if appears:
+            self._frame_view(server, True)
+        server.flush()
+        self._replay_key = key
+        self.replay_frames += 1
+        return True
 
     # -- updates -----------------------------------------------------------------------------
     def update(self) -> bool:
@@ -439,6 +608,8 @@ class RobotScene:
         while not self._stop.wait(period):
             try:
                 self.update()
+                if self._replay_source is not None:
+                    self.update_replay()
                 failing = False
             except Exception:  # the view must outlive a bad sample or source; the loop is unaffected
                 if not failing:  # once per outage, not `rate` times a second

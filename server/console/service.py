@@ -12,17 +12,17 @@ checks stay where they are (its refusal comes back as a Reject).
 from __future__ import annotations
 
 import collections
-import contextlib
 import logging
 import math
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
+from server.console import models
 from server.console.config import ConsoleConfig
 from server.control.link import commands
 from server.control.link.client import LoopClient
@@ -48,6 +48,10 @@ from server.model import load_robot
 from server.model.params import load_params
 from server.model.robot import Robot
 from server.model.workspace import check_pose
+
+if TYPE_CHECKING:
+    from server.runs.catalog import Catalog
+    from server.runs.motion import MotionRecorder
 
 __all__ = ["EStopEntry", "LoopService", "Phase", "StartupState", "resolve_robot_file"]
 
@@ -150,8 +154,9 @@ class LoopService:
         self._jog: tuple[tuple[float, float, float], float] | None = None  # (rates, deadline [s, monotonic])
         self._jog_sent = 0.0
         self._threads: list[threading.Thread] = []
-        self._recording: contextlib.ExitStack | None = None
-        self._record_path = ""
+        self._motions: MotionRecorder | None = None
+        self._catalog_db: Catalog | None = None
+        self._catalog_lock = threading.Lock()
         self._catalog: list[dict[str, Any]] | None = None
         self._listeners: list[Callable[[], None]] = []
         self._registry = available_controllers()
@@ -219,20 +224,44 @@ class LoopService:
         with self._lock:
             self._progress = StartupState(stage, done, total, message, self._progress.started)
 
+    @property
+    def catalog_db(self) -> Catalog:
+        """The runs catalog of the data directory (opened on first use).
+
+        Raises:
+            RunFileError: the catalog cannot be opened (its file and the reason named).
+        """
+        with self._catalog_lock:
+            if self._catalog_db is None:
+                from server.runs.catalog import Catalog
+
+                self._catalog_db = Catalog(self.config.data_path)
+            return self._catalog_db
+
     def _start_recording(self, client: LoopClient) -> None:
+        """Every motion into its own catalogued run; first, runs a dead console left are closed and
+        the retention applied."""
         if not self.config.record:
             return
-        from server.runs import record
+        from server.runs.motion import MotionRecorder
 
-        path = self.config.data_path / f"console-{time.strftime('%Y%m%d-%H%M%S')}-{self.config.loop_name}.parquet"
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            stack = contextlib.ExitStack()
-            stack.enter_context(record(client, path, {"source": "prs3 serve"}))
+            catalog = self.catalog_db
+            for entry in catalog.reconcile():
+                log.warning("run %s closed as interrupted: %s", entry.id, entry.reason)
+            removed = catalog.apply_retention(max_runs=self.config.retention_runs,
+                                              max_bytes=self.config.retention_bytes)
+            if removed:
+                log.info("retention removed %d run(s): %s", len(removed), ", ".join(removed))
+            self._motions = MotionRecorder(client.state, catalog, lambda: self._status,
+                                           notes={"source": "prs3 serve", "loop": self.config.loop_name})
         except (OSError, Prs3Error) as exc:
             log.error("not recording: %s", exc)
-            return
-        self._recording, self._record_path = stack, str(path)
+
+    def _note_motion(self, description: str, key: str, kind_hint: str) -> None:
+        motions = self._motions
+        if motions is not None:
+            motions.note_motion(description, key, kind_hint)
 
     def close(self) -> None:
         """Stop cleanly: jog off, park (wait up to ``park_timeout``), 0 V and amplifiers off, recording closed."""
@@ -246,12 +275,12 @@ class LoopService:
         self._notify()
         if client is not None:
             self._park(client)
-        if self._recording is not None:  # before the loop stops: the recorder drains its shared memory
+        if self._motions is not None:  # before the loop stops: the recorder drains its shared memory
             try:
-                self._recording.close()
-            except Exception as exc:  # the run file stays unclosed (recoverable); shutdown goes on
-                log.error("closing the recording %s: %s", self._record_path, exc)
-            self._recording = None
+                self._motions.close()
+            except Exception as exc:  # the run stays unclosed (reconciled at the next start); shutdown goes on
+                log.error("closing the motion recorder: %s", exc)
+            self._motions = None
         if client is not None:
             with self._lock:
                 self.client = None
@@ -264,6 +293,10 @@ class LoopService:
                 # a loop still starting is stopped by its start thread once up: wait for that (no orphan process)
                 starting = thread.name == "prs3-console-start"
                 thread.join(timeout=self.config.startup_timeout + 5.0 if starting else 2.0)
+        with self._catalog_lock:
+            if self._catalog_db is not None:
+                self._catalog_db.close()
+                self._catalog_db = None
 
     def _park(self, client: LoopClient) -> None:
         """Park the platform if it stands enabled, and wait until it is parked (or the timeout)."""
@@ -298,8 +331,15 @@ class LoopService:
 
     @property
     def recording(self) -> str:
-        """The run file being recorded ("" if none)."""
-        return self._record_path
+        """The run file of the motion being recorded ("" between motions, or not recording)."""
+        motions = self._motions
+        return motions.current_path if motions is not None else ""
+
+    @property
+    def recording_error(self) -> str | None:
+        """The latest recording failure (a full disk, the catalog), None if none."""
+        motions = self._motions
+        return motions.error if motions is not None else None
 
     def progress(self) -> dict[str, Any]:
         return self._progress.to_dict()
@@ -411,6 +451,8 @@ class LoopService:
             if not math.isfinite(value):
                 raise CommandError(f"jog rates must be finite (heave [m/s], roll, pitch [rad/s]), got {rates}")
         client = self._ready()
+        if any(rates) and self._jog is None:
+            self._note_motion("jog", "", "jog")
         reply = client.jog(rates)
         with self._lock:
             if reply.accepted and any(rates):
@@ -440,11 +482,15 @@ class LoopService:
                 log.warning("jog dead-man: %s", exc)
 
     def home(self, method: Literal["hard_stop", "known_pose"]) -> commands.Reply:
-        return self._after(self._ready().home(method))
+        client = self._ready()
+        self._note_motion(f"home ({method.replace('_', ' ')})", f"home:{method}", "home")
+        return self._after(client.home(method))
 
     def move_home(self) -> commands.Reply:
         """Slider move to the home pose (e.g. out of the parked pose after homing and enabling)."""
-        return self._after(self._ready().move_sliders(self.robot.home.sliders, duration=2.0, max_speed=0.05))
+        client = self._ready()
+        self._note_motion("move to the home pose", "move_home", "move_home")
+        return self._after(client.move_sliders(self.robot.home.sliders, duration=2.0, max_speed=0.05))
 
     def simple(self, kind: Literal["enable", "disable", "stop", "park", "reset"]) -> commands.Reply:
         """Enable, disable, stop (end the motion, hold), park, reset."""
@@ -454,6 +500,11 @@ class LoopService:
                 self._jog = None
         call = {"enable": client.enable, "disable": client.disable, "stop": client.stop_motion,
                 "park": client.park, "reset": client.reset}[kind]
+        motions = self._motions
+        if motions is not None:
+            motions.note_command(kind)
+            if kind == "park":
+                motions.note_motion("park", "park", "park")
         return self._after(call())
 
     def estop(self, cause: str | None, who: dict[str, str], token: bool) -> commands.Reply:
@@ -534,6 +585,7 @@ class LoopService:
         client = self._ready()
         trajectory = self.build_trajectory(request)
         plan(self.robot, trajectory, period=self.period)  # the check, with its message, before the loop sees it
+        self._note_motion(models.describe_trajectory(request), models.trajectory_key(request), "trajectory")
         return self._after(client.run_trajectory(trajectory, description=f"console {request.kind}"))
 
     def preview(self, request: Any) -> dict[str, Any]:

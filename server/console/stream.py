@@ -5,7 +5,8 @@ memory (never the command socket: no number of viewers touches the loop), turns 
 ``sample`` frame of the contract once, and hands the text to every WebSocket's bounded
 queue on the event loop. A slow client's queue drops its oldest frames: it never slows
 the hub or anyone else. ``status`` frames go out every 0.5 s and whenever the phase, the
-loop's state or the lease change (:meth:`StreamHub.poke`).
+loop's state or the lease change (:meth:`StreamHub.poke`). Other producers add their own
+frames at their own rate (:meth:`StreamHub.add_frames`: the replay's position).
 """
 
 from __future__ import annotations
@@ -101,6 +102,7 @@ class StreamHub:
         self._stop = threading.Event()
         self._poked = threading.Event()
         self._thread: threading.Thread | None = None
+        self._extra: list[tuple[Callable[[], dict[str, Any] | None], float]] = []
         self.frames = 0
         """Sample frames built so far."""
 
@@ -125,6 +127,10 @@ class StreamHub:
         """Send a status frame at the next tick (a phase, state or lease change)."""
         self._poked.set()
 
+    def add_frames(self, source: Callable[[], dict[str, Any] | None], interval: float) -> None:
+        """Also send ``source()``'s frame (None: nothing this time) at most every ``interval`` seconds."""
+        self._extra.append((source, float(interval)))
+
     def subscribe(self) -> asyncio.Queue[str]:
         """A new client's queue of JSON text frames (call on the event loop)."""
         q: asyncio.Queue[str] = asyncio.Queue(self._queue_frames)
@@ -148,6 +154,7 @@ class StreamHub:
         deadline = time.monotonic()
         last_index = -1
         last_status = 0.0
+        last_extra: dict[int, float] = {}
         while not self._stop.is_set():
             deadline += step
             now = time.monotonic()
@@ -174,6 +181,16 @@ class StreamHub:
                     texts.append(_dumps({"type": "status", **self._status()}))
                 except Exception:
                     log.exception("stream: status frame failed")
+            for k, (source, interval) in enumerate(self._extra):
+                if now - last_extra.get(k, -math.inf) >= interval:
+                    last_extra[k] = now
+                    try:
+                        extra = source()
+                    except Exception:
+                        log.exception("stream: a frame source failed")
+                        extra = None
+                    if extra is not None:
+                        texts.append(_dumps(extra))
             loop = self._loop
             if texts and loop is not None and not loop.is_closed():
                 loop.call_soon_threadsafe(self._deliver, texts)

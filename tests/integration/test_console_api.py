@@ -457,7 +457,26 @@ def test_the_token_never_reaches_the_logs(console, caplog):
 
 
 def test_page_served_and_recording(console):
-    """The page (or its placeholder note) is served at /, and the run is being recorded."""
+    """The page (or its placeholder note) is served at /, and a motion is recorded as its own catalogued
+    run (status "recording" names its file while it moves), described and keyed by its request."""
     with urllib.request.urlopen(console.url, timeout=10) as response:
         assert response.status == 200 and "<" in response.read().decode()
-    assert status(console)["recording"].endswith(".parquet")
+    from server.console.models import PointToPointRequest, trajectory_key
+
+    to_ready(console)
+    request = {"kind": "point_to_point", "heave_m": 0.452, "roll_deg": 0.5, "pitch_deg": 0.0, "duration_s": 0.8}
+    code, body = call(console, "POST", "/api/trajectory", request)
+    assert code == 200 and body["accepted"], body
+    deadline = time.monotonic() + 10
+    while not status(console)["recording"].endswith(".parquet"):
+        assert time.monotonic() < deadline, "no run recorded while the trajectory ran"
+        time.sleep(0.02)
+    wait_state(console, "ready")
+    key = trajectory_key(PointToPointRequest(**request))
+    catalog = console.service.catalog_db
+    deadline = time.monotonic() + 10
+    while not (runs := catalog.query(trajectory_key=key, outcome="finished")):
+        assert time.monotonic() < deadline, catalog.query()
+        time.sleep(0.05)
+    assert runs[0].trajectory.startswith("console point_to_point") and "heave_m=0.452" in runs[0].trajectory
+    assert runs[0].errors is not None and runs[0].samples > 800

@@ -27,7 +27,7 @@ import pytest
 
 from server.control.link.channel import socket_path
 from server.control.safety.supervisor import SafetyState
-from server.runs import read_run
+from server.runs import Catalog, read_run
 
 PRS3 = Path(sys.prefix) / "bin" / "prs3"
 START_LINE = 60.0
@@ -201,11 +201,23 @@ def test_a_second_serve_on_the_same_port_fails_and_starts_no_loop(served: Served
 
 def test_sigint_stops_cleanly_frees_the_port_and_leaves_a_readable_run(served: Served) -> None:
     """Once ready, SIGINT exits 0; stdout held exactly the two lines, no output held the token; the port is
-    free, the loop's shared memory and socket gone, and the run file reads back complete."""
+    free, the loop's shared memory and socket gone, and the run of the motion SIGINT came in (its catalog
+    row closed) reads back complete."""
     status = served.wait_ready()
-    recording = status["recording"]
-    assert recording and Path(recording).parent == served.base / "runs"
-    time.sleep(0.5)  # some samples into the run
+    assert status["recording"] == ""  # no motion yet: no run
+    assert post(served, "/api/home", {"method": "known_pose"})["accepted"]
+    assert post(served, "/api/enable")["accepted"]
+    deadline = time.monotonic() + 10.0
+    while served.get("/api/status")[1]["loop"]["state"] != "ready":  # the brakes release first
+        assert time.monotonic() < deadline, served.get("/api/status")[1]["loop"]
+        time.sleep(0.05)
+    assert post(served, "/api/move_home")["accepted"]
+    deadline = time.monotonic() + 10.0
+    while not (recording := served.get("/api/status")[1]["recording"]):
+        assert time.monotonic() < deadline, "the move was not recorded"
+        time.sleep(0.02)
+    assert Path(recording).is_relative_to(served.base / "runs" / "runs")
+    time.sleep(0.3)  # some samples into the run
     assert served.stop() == 0, served.stderr()
     assert served.stdout_rest() == []
     assert len(served.seen) == 2
@@ -215,6 +227,10 @@ def test_sigint_stops_cleanly_frees_the_port_and_leaves_a_readable_run(served: S
     assert_no_loop_left(served.loop_name)
     run = read_run(recording)
     assert run.complete and run.samples > 0
+    with Catalog(served.base / "runs") as catalog:
+        entries = catalog.query()
+        assert entries and recording in [e.path for e in entries]
+        assert all(e.outcome != "recording" for e in entries), [(e.id, e.outcome) for e in entries]
 
 
 def test_prs3_token_from_the_environment_writes_no_file(tmp_path: Path) -> None:
@@ -258,7 +274,7 @@ def test_ctrl_c_at_the_terminal_parks_the_platform_before_the_loop_stops(tmp_pat
     s = serve(tmp_path, own_group=True)
     try:
         s.line(), s.line()
-        recording = s.wait_ready()["recording"]
+        s.wait_ready()
         assert post(s, "/api/home", {"method": "known_pose"})["accepted"]
         assert post(s, "/api/enable")["accepted"]
         deadline = time.monotonic() + 10.0
@@ -266,6 +282,10 @@ def test_ctrl_c_at_the_terminal_parks_the_platform_before_the_loop_stops(tmp_pat
             assert time.monotonic() < deadline, s.get("/api/status")[1]["loop"]
             time.sleep(0.05)
         assert post(s, "/api/move_home")["accepted"]  # out of the parked pose, towards home
+        deadline = time.monotonic() + 10.0
+        while not (recording := s.get("/api/status")[1]["recording"]):  # the move's own run
+            assert time.monotonic() < deadline, "the move was not recorded"
+            time.sleep(0.02)
         time.sleep(0.4)  # a few centimetres up
         os.killpg(s.process.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
         assert s.process.wait(timeout=STOP) == 0, s.stderr()
