@@ -75,6 +75,22 @@ def test_slider_move_then_trajectory_tracks_it():
     assert np.abs(loop.hw.positions - target).max() < 5e-4
 
 
+def test_the_hold_after_a_motion_has_the_pose_of_its_slider_reference():
+    """When a move ends, the hold's pose reference is the FK of its slider reference, not the measured
+    pose then: a lagging law (PD+G against stiction) ends off its reference, and a next trajectory planned
+    from the pose reference must start where the slider reference is (no step)."""
+    loop = ready_at_home(controller="pd-g")
+    ok(loop.submit(commands.RunTrajectory(trajectory=PointToPoint((0.45, 0.0, 0.0), (0.46, 0.04, 0.0), 0.5))))
+    loop.run_for(700)
+    assert loop.supervisor.state is SafetyState.READY and loop.source.name == "hold"
+    held = np.asarray(loop.source.reference.position)
+    fk = ROBOT.forward_kinematics(held)
+    assert np.allclose(loop.source.pose, (fk.heave, fk.roll, fk.pitch), rtol=0.0, atol=1e-9)
+    assert np.allclose(loop.source.pose, (0.46, 0.04, 0.0), rtol=0.0, atol=1e-9)
+    measured = np.asarray(loop._pose)
+    assert np.abs(measured - np.asarray(loop.source.pose)).max() > 1e-5  # the law lags: the old rule differs
+
+
 def test_trajectory_outside_workspace_is_rejected_with_trajectory_error(at_home):
     """A trajectory leaving the workspace is rejected with the TrajectoryError message (time, limit)."""
     reply = at_home.submit(commands.RunTrajectory(trajectory=PointToPoint((0.45, 0.0, 0.0), (0.60, 0.0, 0.0), 1.0)))

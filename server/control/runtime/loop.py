@@ -452,7 +452,18 @@ class ControlLoop:
 
     def _hold_here(self, t: float, why: str) -> None:
         ref = self._ref if math.isfinite(self._ref[0]) else tuple(self.hw.positions)
-        self.source = HoldSource(ref, self._pose)
+        self.source = HoldSource(ref, self._pose_of(ref))
+
+    def _pose_of(self, sliders: Any) -> tuple[float, float, float]:
+        """The pose of held slider heights [m] (FK, ~20 µs, once per hold): the pose reference of a
+        hold is the pose of its slider reference, not the measured pose at the moment it began (a law
+        that lags would leave the two apart, and a next trajectory planned from the pose reference
+        would start with a step). NaN where FK fails (the console then solves it itself)."""
+        try:
+            fk = self.robot.forward_kinematics(np.asarray(sliders, dtype=np.float64))
+        except Exception:  # a reference FK cannot solve: no pose reference, never a crash of the loop
+            return self._nan3
+        return (float(fk.heave), float(fk.roll), float(fk.pitch))
 
     def _heartbeat_check(self, t: float) -> None:
         if self.shm is not None:
@@ -579,7 +590,7 @@ class ControlLoop:
         """Hold ``sliders`` [m] from now on (the reference becomes that set point)."""
         here = tuple(float(v) for v in sliders)
         self._ref = here
-        self.source = HoldSource(here, self._pose)
+        self.source = HoldSource(here, self._pose_of(here))
 
     def hold_here(self, why: str) -> None:
         """Hold the current reference (or the measured sliders if there is none)."""
