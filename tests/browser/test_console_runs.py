@@ -17,13 +17,8 @@ from tests.browser.conftest import Console
 
 
 def catalog_of(console: Console) -> Any:
-    service = console.runtime.service
-    shared = getattr(service, "catalog_db", None)
-    if shared is not None:
-        return shared
-    from server.runs.catalog import Catalog
-
-    return Catalog(console.runtime.config.data_path)
+    """The catalog the console records into and reads."""
+    return console.runtime.service.catalog_db
 
 
 @pytest.fixture(scope="module")
