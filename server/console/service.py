@@ -303,6 +303,7 @@ class LoopService:
         try:
             if client.safety_state() not in (SafetyState.READY, SafetyState.RUNNING):
                 return
+            self._note_motion("park as the console stops", "park", "park")
             client.park()
             client.wait_for(lambda s: s.state not in (SafetyState.PARKING, SafetyState.READY, SafetyState.RUNNING),
                             timeout=self.config.park_timeout)

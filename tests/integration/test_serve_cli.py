@@ -299,4 +299,7 @@ def test_ctrl_c_at_the_terminal_parks_the_platform_before_the_loop_stops(tmp_pat
     states = [names[int(code)] for code in run["state"]]
     assert "parking" in states, sorted(set(states))
     assert states[-1] not in ("ready", "running", "parking"), states[-1]
+    with Catalog(s.base / "runs") as catalog:  # the catalog says why the move ended parked
+        entry = next(e for e in catalog.query() if e.path == recording)
+    assert "move to the home pose" in entry.trajectory and "park as the console stops" in entry.trajectory, entry
     assert_no_loop_left(s.loop_name)
