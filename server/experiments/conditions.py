@@ -24,7 +24,7 @@ from server.experiments.identification import identify
 from server.io.sim import SimHardware
 from server.model.dynamics import DynamicModel, standard_parameters
 from server.model.identification import IdentificationResult
-from server.model.params import RobotParams
+from server.model.params import PAYLOAD_HEIGHT, PAYLOAD_RADIUS, RobotParams, cylinder_payload
 from server.model.robot import Robot
 
 __all__ = ["Conditions", "ModelSource", "Setup", "prepare"]
@@ -167,8 +167,6 @@ def _identified(robot: Robot, seed: int) -> tuple[DynamicModel, dict[str, Any], 
     return result.model(robot), info, result
 
 
-PAYLOAD_RADIUS, PAYLOAD_HEIGHT = 0.08, 0.05
-"""The mismatched payload is a solid cylinder of this radius and height [m] on the platform."""
 
 
 def _payload(params: RobotParams, mass: float) -> dict[str, Any]:
@@ -176,10 +174,7 @@ def _payload(params: RobotParams, mass: float) -> dict[str, Any]:
     if params.inertia.payload_mass > 0.0:
         raise ConfigError("payload_mismatch needs a robot file without a payload "
                           f"(inertia.payload_mass = {params.inertia.payload_mass:g} kg)")
-    r, h = PAYLOAD_RADIUS, PAYLOAD_HEIGHT
-    side, axial = mass * (3 * r * r + h * h) / 12.0, mass * r * r / 2.0
-    return {"payload_mass": mass, "payload_com": [0.0, 0.0, h / 2.0],
-            "payload_inertia": [[side, 0.0, 0.0], [0.0, side, 0.0], [0.0, 0.0, axial]]}
+    return cylinder_payload(mass)
 
 
 def prepare(robot: Robot, conditions: Conditions) -> Setup:

@@ -27,10 +27,13 @@ __all__ = [
     "Geometry",
     "Hardware",
     "Inertia",
+    "PAYLOAD_HEIGHT",
+    "PAYLOAD_RADIUS",
     "PERIOD_RANGE",
     "RobotParams",
     "Safety",
     "Workspace",
+    "cylinder_payload",
     "default_robot_path",
     "json_safe",
     "load_params",
@@ -38,6 +41,20 @@ __all__ = [
 ]
 
 Range = tuple[float, float]
+
+
+PAYLOAD_RADIUS, PAYLOAD_HEIGHT = 0.08, 0.05
+"""The mismatched payload of the experiments and the twin: a solid cylinder of this radius and height [m]."""
+
+
+def cylinder_payload(mass: float, radius: float = PAYLOAD_RADIUS, height: float = PAYLOAD_HEIGHT) -> dict[str, Any]:
+    """An ``[inertia]`` payload section: a solid cylinder of ``mass`` [kg], ``radius`` and ``height``
+    [m] standing on the platform (centre of mass h/2 above the platform frame; the payload a
+    controller's model does not know, in the experiments' and the twin's plant mismatches).
+    """
+    side, axial = mass * (3 * radius * radius + height * height) / 12.0, mass * radius * radius / 2.0
+    return {"payload_mass": mass, "payload_com": [0.0, 0.0, height / 2.0],
+            "payload_inertia": [[side, 0.0, 0.0], [0.0, side, 0.0], [0.0, 0.0, axial]]}
 
 
 def json_safe(value: Any) -> Any:

@@ -39,7 +39,7 @@ import numpy.typing as npt
 
 from server.control.controller import JointReference
 from server.errors import ConfigError
-from server.model.params import PERIOD_RANGE, RobotParams
+from server.model.params import PAYLOAD_HEIGHT, PAYLOAD_RADIUS, PERIOD_RANGE, RobotParams, cylinder_payload
 from server.model.robot import Robot
 from server.runs.metrics import ErrorFigures, error_figures
 
@@ -54,9 +54,6 @@ _PAYLOAD = (0.0, 1000.0)
 """Payload mismatch range [kg] (the robot file's mass bounds)."""
 _FRICTION_SCALE = (0.0, 10.0)
 """Friction scale range [1]."""
-PAYLOAD_RADIUS, PAYLOAD_HEIGHT = 0.08, 0.05
-"""A mismatched payload is a solid cylinder of this radius and height [m] standing on the
-platform (the same body as the experiments' ``payload_mismatch``, server.experiments.conditions)."""
 
 
 @dataclass(frozen=True)
@@ -354,13 +351,6 @@ def _model(model_file: str | None, robot_file: str | None) -> Any:
     return load_model(model_file, robot.params).dynamic_model(robot.params)
 
 
-def _payload_inertia(mass: float) -> dict[str, Any]:
-    r, h = PAYLOAD_RADIUS, PAYLOAD_HEIGHT
-    side, axial = mass * (3 * r * r + h * h) / 12.0, mass * r * r / 2.0
-    return {"payload_mass": mass, "payload_com": [0.0, 0.0, h / 2.0],
-            "payload_inertia": [[side, 0.0, 0.0], [0.0, side, 0.0], [0.0, 0.0, axial]]}
-
-
 def plant_params(params: RobotParams, mismatch: Mismatch) -> RobotParams:
     """The parameters the twin's plant simulates: the robot file's, changed by ``mismatch``.
 
@@ -374,7 +364,7 @@ def plant_params(params: RobotParams, mismatch: Mismatch) -> RobotParams:
         if params.inertia.payload_mass > 0.0:
             raise ConfigError("mismatch payload_kg needs a robot file without a payload "
                               f"(inertia.payload_mass = {params.inertia.payload_mass:g} kg)")
-        sections["inertia"] = _payload_inertia(mismatch.payload_kg)
+        sections["inertia"] = cylinder_payload(mismatch.payload_kg)
     if mismatch.friction_scale != 1.0:
         d = params.drive
         sections["drive"] = {"viscous_friction": d.viscous_friction * mismatch.friction_scale,
