@@ -502,23 +502,9 @@ class RobotScene:
                 handles.replay_label = server.scene.add_label("/replay/label", shown.label, position=(0.0, 0.0, top),
                                                               anchor="bottom-center")
                 self._replay_label = shown.label
-            handles.replay_platform.position = frame.platform_position
-            handles.replay_platform.wxyz = frame.platform_wxyz
-            for i in range(3):
-                # sliders and rods from the inverse kinematics of the recorded pose
-                handles.replay_sliders[i].position = (float(frame.rod_bases[i, 0]), float(frame.rod_bases[i, 1]),
-                                                      float(frame.sliders[i]))
-                handles.replay_rods[i].position = frame.rod_centres[i]
-                handles.replay_rods[i].wxyz = frame.rod_wxyz[i]
-            handles.replay_ghost.visible = ghost is not None
-            if ghost is not None:
-                handles.replay_ghost.position = ghost.platform_position
-                handles.replay_ghost.wxyz = ghost.platform_wxyz
-            for i, rod in enumerate(handles.replay_ghost_rods):
-                rod.visible = ghost is not None
-                if ghost is not None:
-                    rod.position = ghost.rod_centres[i]
-                    rod.wxyz = ghost.rod_wxyz[i]
+            # sliders and rods from the inverse kinematics of the recorded pose
+            _pose_robot(frame, ghost, frame.sliders, handles.replay_platform, handles.replay_sliders,
+                        handles.replay_rods, handles.replay_ghost, handles.replay_ghost_rods)
             appears = not handles.replay.visible
             if appears:
                 handles.replay.visible = True
@@ -571,24 +557,8 @@ class RobotScene:
 
     def _apply(self, frame: RobotFrame, ghost: RobotFrame | None, sliders: Vector3 | tuple[float, ...]) -> None:
         handles = self._handles
-        handles.platform.position = frame.platform_position
-        handles.platform.wxyz = frame.platform_wxyz
-        for i in range(3):
-            slider = handles.sliders[i]
-            height = float(sliders[i])
-            if math.isfinite(height):
-                slider.position = (float(frame.rod_bases[i, 0]), float(frame.rod_bases[i, 1]), height)
-            handles.rods[i].position = frame.rod_centres[i]
-            handles.rods[i].wxyz = frame.rod_wxyz[i]
-        handles.ghost.visible = ghost is not None
-        if ghost is not None:
-            handles.ghost.position = ghost.platform_position
-            handles.ghost.wxyz = ghost.platform_wxyz
-        for i, rod in enumerate(handles.ghost_rods):
-            rod.visible = ghost is not None
-            if ghost is not None:
-                rod.position = ghost.rod_centres[i]
-                rod.wxyz = ghost.rod_wxyz[i]
+        _pose_robot(frame, ghost, sliders, handles.platform, handles.sliders, handles.rods, handles.ghost,
+                    handles.ghost_rods)
         if self._trail_enabled:
             self._extend_trail(frame.platform_position)
 
@@ -615,3 +585,26 @@ class RobotScene:
                 if not failing:  # once per outage, not `rate` times a second
                     _log.exception("3D scene update failed (logged once until it recovers)")
                 failing = True
+
+
+def _pose_robot(frame: RobotFrame, ghost: RobotFrame | None, sliders: Any, platform: Any, slider_nodes: Any,
+                rods: Any, ghost_platform: Any, ghost_rods: Any) -> None:
+    """Put one drawn robot (the live one or the replay's) at ``frame``, its reference ghost at ``ghost``
+    (hidden if None); ``sliders`` are the slider heights drawn [m] (a NaN one stays where it is)."""
+    platform.position = frame.platform_position
+    platform.wxyz = frame.platform_wxyz
+    for i in range(3):
+        height = float(sliders[i])
+        if math.isfinite(height):
+            slider_nodes[i].position = (float(frame.rod_bases[i, 0]), float(frame.rod_bases[i, 1]), height)
+        rods[i].position = frame.rod_centres[i]
+        rods[i].wxyz = frame.rod_wxyz[i]
+    ghost_platform.visible = ghost is not None
+    if ghost is not None:
+        ghost_platform.position = ghost.platform_position
+        ghost_platform.wxyz = ghost.platform_wxyz
+    for i, rod in enumerate(ghost_rods):
+        rod.visible = ghost is not None
+        if ghost is not None:
+            rod.position = ghost.rod_centres[i]
+            rod.wxyz = ghost.rod_wxyz[i]
