@@ -315,6 +315,10 @@ def twin_router(twin: TwinService, authorized: Callable[[Request], Any]) -> APIR
     router = APIRouter(tags=["twin"])
     TOKEN = Depends(authorized)
 
+    def answer(task: _Task) -> Any:
+        """The task's state and result, beside the last real run of its trajectory."""
+        return json_safe({**task.to_dict(), "last_real": twin.last_real_run(task.trajectory_key)})
+
     @router.post("/api/twin")
     def post_twin(body: models.TwinRequest, who: Any = TOKEN) -> dict[str, Any]:
         """Run the trajectory on the twin from the present sliders (running or proposed law and gains)."""
@@ -324,10 +328,7 @@ def twin_router(twin: TwinService, authorized: Callable[[Request], Any]) -> APIR
     @router.get("/api/twin/{job}")
     def get_twin(job: str) -> Any:
         """The twin job's state; once done its figures, beside the last real run of the same trajectory."""
-        task = twin.get(job, "twin")
-        body = task.to_dict()
-        body["last_real"] = twin.last_real_run(task.trajectory_key)
-        return json_safe(body)
+        return answer(twin.get(job, "twin"))
 
     @router.post("/api/sweeps")
     def post_sweep(body: models.SweepRequest, who: Any = TOKEN) -> dict[str, Any]:
@@ -338,9 +339,6 @@ def twin_router(twin: TwinService, authorized: Callable[[Request], Any]) -> APIR
     @router.get("/api/sweeps/{sweep}")
     def get_sweep(sweep: str) -> Any:
         """The sweep's progress (done of total); once done its ranked rows and best gains."""
-        task = twin.get(sweep, "sweep")
-        body = task.to_dict()
-        body["last_real"] = twin.last_real_run(task.trajectory_key)
-        return json_safe(body)
+        return answer(twin.get(sweep, "sweep"))
 
     return router

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -38,8 +39,18 @@ def _run(run: Run | str | Path) -> Run:
     return run if isinstance(run, Run) else read_run(run)
 
 
-def _atomic(path: Path) -> Path:
-    return path.with_name(path.name + ".tmp")
+@contextlib.contextmanager
+def _atomic(out: Path, what: str) -> Iterator[Path]:
+    """A temporary file beside ``out``, renamed to ``out`` once the block wrote it (RunFileError
+    naming ``what`` and the OS error otherwise, and no half file left)."""
+    tmp = out.with_name(out.name + ".tmp")
+    try:
+        yield tmp
+        os.replace(tmp, out)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise RunFileError(f"cannot write {what} {out}: {exc.strerror or exc}") from None
 
 
 def export_csv(run: Run | str | Path, path: str | Path, *, run_id: str | None = None) -> Path:
@@ -53,7 +64,6 @@ def export_csv(run: Run | str | Path, path: str | Path, *, run_id: str | None = 
     """
     r = _run(run)
     out = Path(path)
-    tmp = _atomic(out)
     columns: list[list[str]] = []
     for c in COLUMNS:
         values = r.records[c.field] if c.item < 0 else r.records[c.field][:, c.item]
@@ -61,19 +71,13 @@ def export_csv(run: Run | str | Path, path: str | Path, *, run_id: str | None = 
             columns.append([repr(v) for v in values.astype(np.float64).tolist()])
         else:
             columns.append([str(v) for v in values.tolist()])
-    try:
-        with open(tmp, "w", encoding="utf-8", newline="\n") as f:
-            f.write(f"{_MAGIC}{run_id or r.path.name.removesuffix('.parquet')}\n")
-            f.write(f"{_META}{r.metadata.to_json()}\n")
-            f.write(",".join(c.name for c in COLUMNS) + "\n")
-            for row in zip(*columns, strict=True):
-                f.write(",".join(row))
-                f.write("\n")
-        os.replace(tmp, out)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
-        raise RunFileError(f"cannot write CSV {out}: {exc.strerror or exc}") from None
+    with _atomic(out, "CSV") as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as f:
+        f.write(f"{_MAGIC}{run_id or r.path.name.removesuffix('.parquet')}\n")
+        f.write(f"{_META}{r.metadata.to_json()}\n")
+        f.write(",".join(c.name for c in COLUMNS) + "\n")
+        for row in zip(*columns, strict=True):
+            f.write(",".join(row))
+            f.write("\n")
     return out
 
 
@@ -130,14 +134,8 @@ def export_parquet(run: Run | str | Path, path: str | Path) -> Path:
     """
     r = _run(run)
     out = Path(path)
-    tmp = _atomic(out)
-    try:
+    with _atomic(out, "Parquet") as tmp:
         pq.write_table(table_from_records(r.records, arrow_schema(r.metadata)), tmp, compression="zstd")
-        os.replace(tmp, out)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
-        raise RunFileError(f"cannot write Parquet {out}: {exc.strerror or exc}") from None
     return out
 
 

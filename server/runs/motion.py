@@ -50,7 +50,7 @@ from server.control.link.shm import RingReader, SharedState
 from server.control.safety.supervisor import SafetyState
 from server.errors import NotFoundError, Prs3Error, RunFileError
 from server.runs.catalog import KINDS, Catalog
-from server.runs.recorder import metadata_from_status
+from server.runs.recorder import metadata_from_status, status_mapping
 from server.runs.schema import GainChange, RunMetadata, parse_gains
 from server.runs.writer import RunWriter
 
@@ -72,14 +72,7 @@ _STATES = tuple(SafetyState)
 
 
 def _mapping(status: Any) -> Mapping[str, Any] | None:
-    if status is None or isinstance(status, Mapping):
-        return status
-    to_dict = getattr(status, "to_dict", None)
-    if callable(to_dict):
-        return dict(to_dict())
-    if dataclasses.is_dataclass(status) and not isinstance(status, type):
-        return dataclasses.asdict(status)
-    return None
+    return None if status is None else status_mapping(status)
 
 
 @dataclasses.dataclass

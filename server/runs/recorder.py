@@ -43,7 +43,7 @@ from server.errors import InputTypeError, RunFileError
 from server.runs.schema import GainChange, RunMetadata, RunSummary, parse_gains
 from server.runs.writer import RunWriter
 
-__all__ = ["LoopHandle", "Recorder", "metadata_from_status", "record", "recover"]
+__all__ = ["LoopHandle", "Recorder", "metadata_from_status", "record", "recover", "status_mapping"]
 
 log = logging.getLogger("prs3.runs")
 
@@ -223,8 +223,16 @@ def _check_interval(flush_interval: float) -> None:
 
 
 def _status(client: LoopHandle) -> Mapping[str, Any]:
-    """The loop's status as a mapping (a dict today; a typed status object is converted)."""
-    status = client.status()
+    """The loop's status as a mapping (:func:`status_mapping`)."""
+    return status_mapping(client.status())
+
+
+def status_mapping(status: Any) -> Mapping[str, Any]:
+    """A loop status as a mapping: a mapping as it is, a typed status object converted.
+
+    Raises:
+        InputTypeError: neither (the type named).
+    """
     if isinstance(status, Mapping):
         return status
     to_dict = getattr(status, "to_dict", None)
