@@ -106,3 +106,17 @@ def test_compare_table_side_by_side(tmp_path):
     with pytest.raises(ConfigError, match="2 or more"):
         compare_table(entries[:1])
     catalog.close()
+
+
+def test_an_export_that_cannot_be_written_names_the_file_and_leaves_no_half_file(tmp_path):
+    """Export into a directory that does not exist: RunFileError naming the format and the file; no
+    temporary file is left; a later export to a good path still works."""
+    run_path = tmp_path / "run.parquet"
+    write_run(run_path, awkward_records(50), RunMetadata(producer="experiment", controller="pd-g"))
+    for export, what in ((export_csv, "CSV"), (export_parquet, "Parquet")):
+        bad = tmp_path / "missing" / f"out.{what.lower()}"
+        with pytest.raises(RunFileError, match=rf"cannot write {what} .*out\.{what.lower()}"):
+            export(run_path, bad)
+        assert not bad.parent.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.parquet"]
+    assert export_csv(run_path, tmp_path / "ok.csv").exists()
