@@ -127,12 +127,14 @@ class SharedStateError(Prs3Error, RuntimeError):
 
 class LoopDeadError(SharedStateError):
     """The control loop is dead or frozen: its process is gone, or it has not published for
-    longer than the client's limit (``age`` [s] since its last publish; ``pid`` its process)."""
+    longer than the client's limit (``age`` [s] since its last publish; ``pid`` its process;
+    ``alive``: the process is still there, i.e. the loop is frozen or stalled, not gone)."""
 
-    def __init__(self, message: str, *, age: float = float("inf"), pid: int = -1) -> None:
+    def __init__(self, message: str, *, age: float = float("inf"), pid: int = -1, alive: bool = False) -> None:
         super().__init__(message)
         self.age = age
         self.pid = pid
+        self.alive = alive
 
 
 class RoleError(Prs3Error, PermissionError):

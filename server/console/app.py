@@ -454,7 +454,7 @@ def console_status(service: LoopService, lease: Lease, *, operator: bool, holds:
                    "loop": status.to_dict() if status is not None else None,
                    "lease": info.to_dict() if info is not None else None,
                    "you": {"operator": operator, "holds_lease": holds}, "estops": service.estops()[-10:],
-                   "recording": service.recording})
+                   "recording": service.recording, "stalled": service.stalled})
 
 
 def _mount_scene(app: FastAPI, scene: Any, allowed_origins: tuple[str, ...]) -> None:

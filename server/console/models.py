@@ -322,6 +322,8 @@ class ConsoleStatus(BaseModel):
     you: You
     estops: list[EStopRecord] = Field(default_factory=list, description="the latest e-stops, oldest first")
     recording: str = Field("", description="the run file being recorded ('' if none)")
+    stalled: str = Field("", description="why the loop is stalled now: alive but not answering or publishing "
+                         "('' if it is not; the console fails if a stall lasts 5 s)")
 
 
 class Violation(BaseModel):

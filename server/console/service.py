@@ -39,6 +39,7 @@ from server.errors import (
     ConfigError,
     ControllerError,
     InvalidGain,
+    LoopDeadError,
     NotReadyError,
     Prs3Error,
     SharedStateError,
@@ -63,6 +64,14 @@ _STATUS_INTERVAL = 0.5
 _JOG_RESEND = 0.1
 """While a jog is held, the service renews it towards the loop this often [s] (the loop's own
 jog timeout, 0.25 s, would stop it otherwise)."""
+_STALL_GRACE = 5.0
+"""A loop whose process is alive but that has not answered or published (a stall: a starved
+non-real-time loop, a VM pause) is reported as stalled, and the console fails only if it stays
+so for this long [s]. A gone process fails the console at once. The robot's own safety does not
+wait on this: the loop's supervisor and the card's hardware watchdog act in the loop's process."""
+_STATUS_TIMEOUT = 1.0
+"""How long a status poll waits for the loop's answer [s] (it comes within a period or two; a
+longer wait is a stall, and the link's default 5 s would hide it)."""
 _PREVIEW_POINTS = 600
 _MAX_PLAN_S = 300.0
 """Longest trajectory the console plans [s]: 300 s at 1 kHz plans in about 2 s here, on the thread
@@ -151,6 +160,7 @@ class LoopService:
         self._estops: collections.deque[EStopEntry] = collections.deque(maxlen=_ESTOPS_KEPT)
         self._pending_estop: str | None = None
         self._status: LoopStatus | None = None
+        self._stalled: tuple[float, str] | None = None  # (since [s, monotonic], why) while the loop is stalled
         self._jog: tuple[tuple[float, float, float], float] | None = None  # (rates, deadline [s, monotonic])
         self._jog_sent = 0.0
         self._threads: list[threading.Thread] = []
@@ -331,6 +341,12 @@ class LoopService:
         return self._error
 
     @property
+    def stalled(self) -> str:
+        """Why the loop is stalled (alive, but not answering or publishing) now, "" if it is not."""
+        stalled = self._stalled
+        return stalled[1] if stalled is not None else ""
+
+    @property
     def recording(self) -> str:
         """The run file of the motion being recorded ("" between motions, or not recording)."""
         motions = self._motions
@@ -361,14 +377,32 @@ class LoopService:
         if client is None:
             return
         try:
-            status = client.status()
+            status = client.status(_STATUS_TIMEOUT)
         except SharedStateError as exc:
             if self._closing.is_set():
                 return
+            alive = exc.alive if isinstance(exc, LoopDeadError) else client.process_alive()
+            now = time.monotonic()
             with self._lock:
-                self._phase, self._error = "failed", str(exc)
-            self._notify()
+                first = self._stalled is None
+                since = now if self._stalled is None else self._stalled[0]
+                if alive and now - since < _STALL_GRACE:
+                    self._stalled = (since, str(exc))
+                else:
+                    held = f" (stalled for {now - since:.3g} s, limit {_STALL_GRACE:g} s)" if alive else ""
+                    self._phase, self._error = "failed", f"{exc}{held}"
+                    first = True
+            if first:
+                if self._phase == "failed":
+                    log.error("control loop lost: %s", self._error)
+                else:
+                    log.warning("control loop stalled: %s", exc)
+                self._notify()
             return
+        if self._stalled is not None:
+            log.info("control loop answers again after a %.3g s stall", time.monotonic() - self._stalled[0])
+            self._stalled = None
+            self._notify()
         old, self._status = self._status, status
         if old is None or (old.state, old.controller, old.cause) != (status.state, status.controller, status.cause):
             self._notify()

@@ -18,6 +18,7 @@ simulated time and hold each slider up to ``brake_holding_force``.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 import numpy as np
@@ -60,6 +61,7 @@ class SimHardware(HardwareInterface):
         """The output registers (read them, never write: the guardian and tests only look)."""
         hw = params.hardware
         self._brake_force = hw.brake_holding_force if hw.holding_brakes else 0.0
+        self._period = params.control.period  # [s]
         self._brake_line = True  # the card's brake register as the plant last saw it
         self._brake_age = 0.0  # simulated time since the brake register changed [s]
         self._brake_delays = (hw.brake_release_time, hw.brake_engage_time)  # by "engaged"
@@ -141,13 +143,38 @@ class SimHardware(HardwareInterface):
         step consistent with ``dt`` even after a stall (sample and hold of the last write).
         """
         if dt > 0.0 and self.state in (Lifecycle.INACTIVE, Lifecycle.ACTIVE):
-            card = self.card
-            if self._brake_force > 0.0:
-                self._brakes_follow(card.brakes_engaged, dt)
-            applied = self._applied  # a plain float64 3-vector: the plant's fast path
-            applied[:] = card.volts if card.enable else 0.0
-            self.plant.step(applied, dt)
+            try:
+                self._advance(dt)
+            except Exception as exc:  # the loop must never see an exception from a backend
+                return self._fail(f"read: the virtual robot: {exc}")
         return super().read(t, dt)
+
+    def _advance(self, dt: float) -> None:
+        """Run the plant for ``dt`` [s]. The card holds the last command for at most
+        ``hardware.watchdog`` [s]: after a longer stall (a VM pause, a stopped process) the
+        watchdog relay, in series with the amplifier enable and the brake-release supply
+        (README, "Real hardware"), has dropped: the rest of it runs at 0 V with the brakes
+        told to grip."""
+        card = self.card
+        applied = self._applied  # a plain float64 3-vector: the plant's fast path
+        applied[:] = card.volts if card.enable else 0.0
+        held = min(dt, self._watchdog)
+        self._run_plant(applied, held, card.brakes_engaged)
+        if dt > held:
+            applied[:] = 0.0
+            self._run_plant(applied, dt - held, True)
+
+    def _run_plant(self, volts: npt.NDArray[np.float64], dt: float, brake_line: bool) -> None:
+        """``dt`` [s] of plant time: up to two periods (a period and its jitter) in one step, as
+        the plant is built for; a stall in steps of one period (one long step would integrate
+        the end stops with a step of a quarter second)."""
+        T = self._period
+        n = 1 if dt <= 2.0 * T else math.ceil(dt / T - 1e-9)
+        h = dt / n
+        for _ in range(n):
+            if self._brake_force > 0.0:
+                self._brakes_follow(brake_line, h)
+            self.plant.step(volts, h)
 
     def _brakes_follow(self, line: bool, dt: float) -> None:
         """The plant's brakes grip ``brake_engage_time`` after the line says engage, and let go

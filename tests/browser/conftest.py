@@ -81,9 +81,13 @@ class Console:
         self.started_at_home = True
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
-    """One console (HTTP, loop on the virtual robot, 3D scene) for the whole session, not real-time."""
+    """One console (HTTP, loop on the virtual robot, 3D scene) for the browser tests, not real-time.
+
+    Package scope: it stops when the last browser test ends. Kept for the whole session, its loop
+    and 3D scene ran on beside every later test on CI's 2 cores (and once starved another test
+    module's loop into a 0.65 s stall)."""
     import tomli_w
 
     from server.console import ConsoleConfig, ConsoleRuntime
@@ -109,7 +113,7 @@ def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
             os.environ["PRS3_TOKEN"] = saved
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser() -> Iterator[Any]:
     """Debian's chromium driven by Playwright (no browser download)."""
     if not CHROMIUM.exists():

@@ -127,3 +127,38 @@ def test_a_named_card_block_exists_from_configure_to_shutdown():
     seen.close(unlink=False)
     with pytest.raises(HardwareError):
         SimCard.attach(name)
+
+
+def test_a_stall_longer_than_the_watchdog_runs_unpowered_braked_and_never_raises():
+    """A 3 s stall (a VM pause, a stopped loop process) once raised from the plant (its step takes
+    at most 1 s) and ended the loop. The card holds the last command for hardware.watchdog [s],
+    then the watchdog relay (in series with the amplifier enable and the brake release) drops:
+    0 V, and the brakes grip brake_engage_time later. The plant must end where a plant stepped
+    every millisecond that way ends, and the read is OK."""
+    def started() -> SimHardware:
+        hw = _hw()
+        hw.activate()
+        n = round(ROBOT.params.hardware.brake_release_time / 1e-3) + 20  # the brakes let go
+        for k in range(n):
+            assert hw.read(k * 1e-3, 1e-3) is Status.OK
+            hw.set_command([1.5, 1.0, 0.5] if k == n - 1 else [0.0, 0.0, 0.0])
+            assert hw.write(k * 1e-3, 1e-3) is Status.OK
+        return hw
+
+    hw_params = ROBOT.params.hardware
+    assert hw_params.holding_brakes
+    hw, ref = started(), started()
+    volts = np.array(ref.card.volts, dtype=np.float64)
+    assert np.abs(volts).max() > 0.4 and not ref.plant.brakes_engaged
+    n_held = round(hw_params.watchdog / 1e-3)
+    # the brakes grip in the period during which brake_engage_time is reached (the backend counts
+    # the period it is about to step, as on every other brake change)
+    n_grip = n_held + round(hw_params.brake_engage_time / 1e-3) - 1
+    for k in range(3000):
+        if k == n_grip:
+            ref.plant.set_brakes(True, hw_params.brake_holding_force)
+        ref.plant.step(volts if k < n_held else np.zeros(3), 1e-3)
+    assert hw.read(3.0, 3.0) is Status.OK, hw.last_error
+    assert hw.plant.brakes_engaged
+    np.testing.assert_allclose(hw.plant.true_state.sliders, ref.plant.true_state.sliders, atol=1e-6)
+    np.testing.assert_allclose(hw.plant.true_state.velocity, 0.0, atol=1e-6)

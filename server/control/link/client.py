@@ -261,6 +261,10 @@ class LoopClient:
         """A loop silent for longer than this is dead or frozen [s]: max(DEAD_AFTER, DEAD_AFTER_PERIODS × T)."""
         return max(DEAD_AFTER, DEAD_AFTER_PERIODS * (self._period or 0.0))
 
+    def process_alive(self) -> bool:
+        """Whether the loop's process is still there (it may be frozen: see :meth:`check_alive`)."""
+        return self.process.is_alive() if self.process is not None else pid_alive(self.state.owner_pid)
+
     def check_alive(self) -> None:
         """Raise :class:`LoopDeadError` if the loop's process is gone or it stopped publishing.
 
@@ -269,14 +273,14 @@ class LoopClient:
         """
         pid = self.state.owner_pid
         age = self.state.loop_age()
-        alive = self.process.is_alive() if self.process is not None else pid_alive(pid)
+        alive = self.process_alive()
         if not alive:
             raise LoopDeadError(f"control loop {self.name!r} is dead: its process {pid} is gone (last publish "
                                 f"{age:.3g} s ago); the robot's state is unknown", age=age, pid=pid)
         limit = self.dead_after
         if age > limit:
             raise LoopDeadError(f"control loop {self.name!r} (pid {pid}) is frozen or dead: no publish for {age:.3g} s "
-                                f"(limit {limit:g} s)", age=age, pid=pid)
+                                f"(limit {limit:g} s)", age=age, pid=pid, alive=True)
 
     # -- commands ------------------------------------------------------------------------------
     def send(self, command: commands.Command, timeout: float | None = None) -> commands.Reply:
@@ -386,14 +390,17 @@ class LoopClient:
         answering (``"read"``, ``"write"``; sim backend), or neither (``"none"``)."""
         return self.send(InjectFault(fault=fault, counts=counts, channel=channel))
 
-    def status(self) -> LoopStatus:
+    def status(self, timeout: float | None = None) -> LoopStatus:
         """The loop's account of itself: state, controller, gains, files, timing summary.
+
+        Args:
+            timeout: how long to wait for the answer [s] (default: the link's).
 
         Raises:
             SharedStateError: no status came (the answer's reason named).
             LoopDeadError: the loop is dead or frozen.
         """
-        reply = self.send(StatusQuery())
+        reply = self.send(StatusQuery(), timeout)
         if not isinstance(reply, StatusReply):
             raise SharedStateError(f"status refused: {getattr(reply, 'reason', reply)}")
         self._period = reply.status.period
