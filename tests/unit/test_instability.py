@@ -135,3 +135,41 @@ def test_detector_options_are_checked():
         InstabilityDetector((0.0, 10.0))
     with pytest.raises(ConfigError, match="highpass"):
         InstabilityDetector(VOLTS, highpass=math.nan)
+
+
+def _feed(det: InstabilityDetector, reference: np.ndarray, error: np.ndarray, dt: float = 1e-3) -> int | None:
+    """First period at which the detector trips on (q_d, e) per slider (quiet commands), or None."""
+    for k in range(len(reference)):
+        if det.update(dt, ZERO, error[k].tolist(), reference[k].tolist()):
+            return k
+    return None
+
+
+def test_an_error_that_grows_with_a_growing_reference_is_a_driven_response_not_instability():
+    """A 6 Hz road cue whose envelope grows 30x: a stable loop's error follows it as |S|·q_d
+    (|S| = 1.3, a phase lag), growing half-cycle after half-cycle. It once tripped PD+G on the
+    shipped bumpy-road script; judged against the reference it must not. The same error without
+    the reference (the old rule) does trip, so the case is one the rule sees."""
+    t = np.arange(0, 2.0, 1e-3)
+    envelope = 5e-5 * np.exp(np.log(30.0) * np.clip(t - 0.5, 0.0, 1.0))  # 0.05 mm -> 1.5 mm over 1 s
+    w = 2 * math.pi * 6.0
+    reference = (0.45 + envelope * np.sin(w * t))[:, None] * np.ones(3)
+    error = (1.3 * envelope * np.sin(w * t - 0.8))[:, None] * np.ones(3)
+    assert _feed(InstabilityDetector(VOLTS), reference, error) is None
+    alone = InstabilityDetector(VOLTS)
+    assert any(alone.update(1e-3, ZERO, e.tolist()) for e in error)
+
+
+def test_an_error_that_outgrows_the_reference_trips_while_a_reference_moves():
+    """An unstable 20 Hz mode growing 10x a second under a steady 1 mm, 2 Hz sine: it trips once
+    its peak passes twice the reference's oscillation as the detector sees it (through its 5 Hz
+    first-order high-pass, |H| = 2/√(2² + 5²) = 0.371: 0.371 mm), well before a 10 mm excursion."""
+    t = np.arange(0, 3.0, 1e-3)
+    reference = (0.45 + 1e-3 * np.sin(2 * math.pi * 2.0 * t))[:, None] * np.ones(3)
+    mode = 1e-5 * np.exp(np.log(10.0) * t) * np.sin(2 * math.pi * 20.0 * t)
+    error = np.column_stack([mode, np.zeros_like(t), np.zeros_like(t)])
+    k = _feed(InstabilityDetector(VOLTS), reference, error)
+    assert k is not None
+    peak = np.abs(mode[:k + 1]).max()
+    seen = 1e-3 * 2.0 / math.hypot(2.0, 5.0)
+    assert 2.0 * seen <= peak < 2.0 * seen * 1.5, peak  # just past 2x the reference's high-passed peak

@@ -12,7 +12,13 @@ rules, per slider:
   the peaks of successive half-cycles (between sign changes) grow ``growing`` times in a
   row, by at least ``ratio`` overall, each half-cycle shorter than ``max_half_cycle``, and
   the last peak exceeds the channel's floor (``command_floor``, ``error_floor``): a
-  noise-driven or a well-damped signal does not grow monotonically for that long;
+  noise-driven or a well-damped signal does not grow monotonically for that long. Given the
+  reference q_d (high-passed the same way; its peaks over the same half-cycles), a stable loop
+  driven by a reference whose oscillation grows (a rough road's washout, a sine's fade-in)
+  follows it with a bounded error, |e| <= |S(jω)|·|q_d| with a sensitivity peak |S| below 2 in
+  a robust loop: the error's peak must then also reach ``ratio`` times the reference's largest
+  peak over those half-cycles, and a command's growth must outrun the reference's own growth
+  (floored at ``error_floor``) by ``ratio``. Without this, a 6 Hz road cue tripped PD+G;
 * **saturation flipping**: the command reaches ``saturation_fraction`` of the drive's range
   with alternating signs, each within ``max_half_cycle`` of the last, while the following
   error's peak grows from one half-cycle to the next (by ``ratio`` at once or twice in a
@@ -100,14 +106,23 @@ class InstabilityDetector:
         self._grown = [0] * 3
         self._e_peak = [0.0] * 3
         self._e_prev = [0.0] * 3
+        self._r_lp = [0.0] * 3
+        self._r_hp = [0.0] * 3  # this period's high-passed reference of each slider [m]
+        self._r_peak = [0.0] * 6  # the reference's peak over each channel's present half-cycle [m]
+        self._r_base = [0.0] * 6  # ... and over the half-cycle its growth is counted from [m]
+        self._r_win = [0.0] * 6  # ... and its largest over the half-cycles counted [m]
+        self._with_ref = False
 
-    def update(self, dt: float, volts: Sequence[float], errors: Sequence[float] | None = None) -> str | None:
+    def update(self, dt: float, volts: Sequence[float], errors: Sequence[float] | None = None,
+               references: Sequence[float] | None = None) -> str | None:
         """Feed one period; the reason of a trip, or None.
 
         Args:
             dt: measured period [s].
             volts: the command of each slider this period [V].
             errors: following error q_d − q of each slider [m] (None: only the command is watched).
+            references: the reference q_d of each slider [m] (None: a growth is judged alone, not
+                against the reference's).
         """
         if dt != self._dt:
             self._dt = dt
@@ -118,7 +133,15 @@ class InstabilityDetector:
                 self._lp[_CMD + i] = volts[i]
                 if errors is not None:
                     self._lp[_ERR + i] = errors[i]
+                if references is not None:
+                    self._r_lp[i] = references[i]
             return None
+        self._with_ref = references is not None
+        if references is not None:
+            a, r_lp, r_hp = self._a, self._r_lp, self._r_hp
+            for i in range(3):
+                r_lp[i] += a * (references[i] - r_lp[i])
+                r_hp[i] = abs(references[i] - r_lp[i])
         for i in range(3):
             v = volts[i]
             e = errors[i] if errors is not None else None
@@ -169,25 +192,36 @@ class InstabilityDetector:
         lp = self._lp[c] + self._a * (x - self._lp[c])
         self._lp[c] = lp
         y = x - lp
+        r = self._r_hp[c % 3] if self._with_ref else 0.0
         sign = 1 if y > 0.0 else -1 if y < 0.0 else self._sign[c]
         if sign == self._sign[c] or self._sign[c] == 0:
             self._sign[c] = sign
             self._peak[c] = max(self._peak[c], abs(y))
+            self._r_peak[c] = max(self._r_peak[c], r)
             self._half[c] += dt
             if self._half[c] > self.max_half_cycle:
                 self._count[c] = 0
             return None
         # A sign change closes the half-cycle whose peak is self._peak[c].
-        peak, prev = self._peak[c], self._prev[c]
+        peak, prev, r_peak = self._peak[c], self._prev[c], self._r_peak[c]
         if self._half[c] <= self.max_half_cycle and prev > 0.0 and peak > prev:
             self._count[c] += 1
+            self._r_win[c] = max(self._r_win[c], r_peak)
         else:
             self._count[c] = 0
-            self._base[c] = peak
+            self._base[c], self._r_base[c], self._r_win[c] = peak, r_peak, r_peak
         self._prev[c] = peak
-        self._sign[c], self._peak[c], self._half[c] = sign, abs(y), dt
+        self._sign[c], self._peak[c], self._half[c], self._r_peak[c] = sign, abs(y), dt, r
         if self._count[c] >= self.growing and peak >= self._floors[c] and peak >= self.ratio * self._base[c]:
             error = c >= _ERR
+            if error:
+                if peak < self.ratio * self._r_win[c]:
+                    return None  # within what the reference drives a robust loop to: not unstable
+            else:
+                floor = self._floors[_ERR]
+                driven = max(r_peak, floor) / max(self._r_base[c], floor)  # the reference's own growth [-]
+                if peak < self.ratio * driven * self._base[c]:
+                    return None  # it grows with the reference: a driven, stable response
             return self._trip(c - _ERR if error else c, peak, self._floors[c], "m" if error else "V",
                               f"{'following error' if error else 'command'} oscillation grew "
                               f"{peak / self._base[c]:.3g}x over {self._count[c]} half-cycles to {peak:.4g} "

@@ -269,7 +269,7 @@ class LimitChecker:
             reason = self.instability.update(dt, out)
         else:
             r = reference.tolist()
-            reason = self.instability.update(dt, out, (r[0] - s[0], r[1] - s[1], r[2] - s[2]))
+            reason = self.instability.update(dt, out, (r[0] - s[0], r[1] - s[1], r[2] - s[2]), r)
         if reason is None:
             return None
         det = self.instability
