@@ -69,7 +69,7 @@ def test_every_command_kind_is_registered_once():
             yield from concrete(sub)
 
     classes = {c for c in concrete(Command) if c.__module__ == "server.control.link.commands"}
-    assert set(COMMANDS.values()) == classes and len(COMMANDS) == 14
+    assert set(COMMANDS.values()) == classes and len(COMMANDS) == 20
     assert all(cls.kind == kind for kind, cls in COMMANDS.items())
 
 
@@ -218,7 +218,12 @@ def _valid(cls: type[Command]) -> Command:
     return {SelectController: lambda: SelectController(name="pid"), SetGains: lambda: SetGains.of({"kp": 1000.0}),
             RunTrajectory: lambda: RunTrajectory(trajectory=_Line()), Jog: lambda: Jog(rates=(0.0, 0.0, 0.0)),
             Heartbeat: lambda: Heartbeat(t=1.0),
-            commands.InjectFault: lambda: commands.InjectFault(fault="none")}.get(cls, cls)()
+            commands.InjectFault: lambda: commands.InjectFault(fault="none"),
+            commands.StartStream: lambda: commands.StartStream(neutral=(0.45, 0.0, 0.0)),
+            commands.StreamPose: lambda: commands.StreamPose(t=1.0, pose=(0.45, 0.0, 0.0)),
+            commands.SetDisturbance: lambda: commands.SetDisturbance(forces=(0.0, 0.0, 0.0)),
+            commands.StartAssist: lambda: commands.StartAssist(centre=(0.45, 0.0, 0.0), roll_range_rad=(-0.1, 0.1),
+                                                               pitch_range_rad=(-0.1, 0.1))}.get(cls, cls)()
 
 
 def _forged(cls: type[Command], field: str, value: object) -> Command:

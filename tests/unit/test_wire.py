@@ -41,6 +41,17 @@ EXAMPLES = [
     commands.EStop(cause="operator", id=12),
     commands.Reset(id=13), commands.Heartbeat(t=12.5, id=14), commands.StatusQuery(id=15),
     commands.InjectFault(fault="encoder_jump", counts=-300, channel=2, id=16),
+    commands.RunTrajectory(plan="prs3_plan_0123456789abcdef", force_limit_n=80.0, id=17),
+    commands.StartStream(neutral=(0.45, 0.01, -0.02), timeout_s=0.3, fade_s=1.5, bandwidth_hz=5.0, max_speed_mps=0.1,
+                         id=18),
+    commands.StreamPose(t=3.25, pose=(0.46, 0.02, 0.0), id=19), commands.StopStream(to_neutral=False, id=20),
+    commands.SetDisturbance(forces=(50.0, 0.0, -20.0), id=21),
+    commands.StartAssist(centre=(0.45, 0.0, 0.01), roll_range_rad=(-0.1, 0.1), pitch_range_rad=(-0.2, 0.15),
+                         inertia_kgm2=(0.4, 0.6), damping_nms_per_rad=(15.0, 25.0), stiffness_nm_per_rad=(0.0, 5.0),
+                         deadband_nm=(3.0, 3.5), max_rate_radps=0.3, max_accel_radps2=3.0, force_limit_n=120.0,
+                         duration_s=60.0, id=22),
+    commands.StartAssist(centre=(0.45, 0.0, 0.0), roll_range_rad=(0.0, 0.0), pitch_range_rad=(-0.1, 0.1), id=23),
+    commands.StopAssist(to_centre=False, id=24),
 ]
 FRAMES = [COMMAND_CODEC.encode(c) for c in EXAMPLES]
 

@@ -328,20 +328,24 @@ class LoopClient:
             return commands.Reject(-1, "gains", str(exc))
         return self.send(command)
 
-    def run_trajectory(self, trajectory: Any, description: str = "") -> commands.Reply:
+    def run_trajectory(self, trajectory: Any, description: str = "", *,
+                       force_limit_n: float | None = None) -> commands.Reply:
         """Plan a task trajectory here (workspace and speed checks) and have the loop follow it.
 
         An unreachable or too fast trajectory is rejected with the :class:`TrajectoryError`
-        message, without reaching the loop.
+        message, without reaching the loop. ``force_limit_n`` [N] guards the motion: the loop
+        estimates the resistance on the platform (momentum observer) and, above the limit,
+        stops smoothly where it is and latches until :meth:`reset` (status ``force_latch``).
         """
         try:
+            limit = commands.force_limit(force_limit_n)  # before the planning: field, unit and bound named
             joint = plan(self.robot, trajectory, period=self.period)
             segment = write_plan(joint)
         except (TrajectoryError, CommandError) as exc:
             return commands.Reject(-1, "trajectory", str(exc))
         with segment:  # unlinked when answered (the loop unlinks it once copied, too)
             try:
-                command = commands.RunTrajectory(plan=segment.name, description=description)
+                command = commands.RunTrajectory(plan=segment.name, description=description, force_limit_n=limit)
             except CommandError as exc:
                 return commands.Reject(-1, "trajectory", str(exc))
             # the loop checks ~1 µs a sample: allow for it beyond the usual answer time
@@ -363,6 +367,86 @@ class LoopClient:
 
     def stop_motion(self) -> commands.Reply:
         return self.send(commands.Stop())
+
+    # -- the streamed reference ------------------------------------------------------------------
+    def start_stream(self, neutral: npt.ArrayLike, *, timeout_s: float = 0.5, fade_s: float = 2.0,
+                     bandwidth_hz: float = 4.0, max_speed_mps: float | None = None,
+                     max_accel_mps2: float | None = None) -> commands.Reply:
+        """Have the loop follow streamed poses (:meth:`stream_pose`) from the current reference.
+
+        Each sample is checked (workspace, soft stroke, slider speed and acceleration limits)
+        and smoothed (a rate- and acceleration-limited second-order tracker of
+        ``bandwidth_hz`` [Hz], slider speed and acceleration bounds ``max_speed_mps``,
+        ``max_accel_mps2``; None: 0.8 x the slider speed limit, 0.5 x the braking deceleration).
+        With no accepted sample for ``timeout_s`` [s] the platform fades to ``neutral``
+        (heave [m], roll, pitch [rad]) over ``fade_s`` [s] and then parks. The loop's status
+        shows the stream (``stream``: phase, samples, rejected, stale).
+        """
+        try:
+            command = commands.StartStream(neutral=_vector(neutral, "stream_start.neutral", "m, rad, rad"),
+                                           timeout_s=timeout_s, fade_s=fade_s, bandwidth_hz=bandwidth_hz,
+                                           max_speed_mps=max_speed_mps, max_accel_mps2=max_accel_mps2)
+        except CommandError as exc:
+            return commands.Reject(-1, commands.StartStream.kind, str(exc))
+        return self.send(command)
+
+    def stream_pose(self, t: float, pose: npt.ArrayLike) -> commands.Reply:
+        """One stream sample: sender time ``t`` [s] (strictly increasing) and the pose (heave [m],
+        roll, pitch [rad]). A Reject names why the loop refused it (unreachable, too fast; it is
+        counted and not played). One round trip through the command socket (about a period)."""
+        try:
+            command = commands.StreamPose(t=t, pose=_vector(pose, "stream_pose.pose", "m, rad, rad"))
+        except CommandError as exc:
+            return commands.Reject(-1, commands.StreamPose.kind, str(exc))
+        return self.send(command)
+
+    def stop_stream(self, *, to_neutral: bool = True) -> commands.Reply:
+        """End the stream: glide to its neutral pose over its fade_s (or come to rest where it is), then hold."""
+        return self.send(commands.StopStream(to_neutral=to_neutral))
+
+    # -- the active-assisted exercise --------------------------------------------------------------
+    def start_assist(self, centre: npt.ArrayLike, roll_range_rad: tuple[float, float],
+                     pitch_range_rad: tuple[float, float], *, inertia_kgm2: tuple[float, float] = (0.5, 0.5),
+                     damping_nms_per_rad: tuple[float, float] = (20.0, 20.0),
+                     stiffness_nm_per_rad: tuple[float, float] = (0.0, 0.0),
+                     deadband_nm: tuple[float, float] | None = None, max_rate_radps: float = 0.35,
+                     max_accel_radps2: float = 2.0, force_limit_n: float | None = None,
+                     duration_s: float | None = None) -> commands.Reply:
+        """An active-assisted exercise (:class:`~server.control.link.commands.StartAssist`): the
+        patient's estimated moments move the platform in roll and pitch about ``centre`` (heave
+        [m], roll, pitch [rad]; the platform must be there) within the (low, high) offsets
+        ``roll_range_rad`` and ``pitch_range_rad`` [rad], through a virtual inertia [kg·m²],
+        damping [N·m·s/rad] and optional spring [N·m/rad] per axis, above a deadband [N·m]
+        (None: the drives' static friction as a moment), at most ``max_rate_radps`` [rad/s] and
+        ``max_accel_radps2`` [rad/s²]; the force guard stops and latches above ``force_limit_n``
+        [N]; after ``duration_s`` [s] (None: until :meth:`stop_assist`) it glides back to the
+        centre. The status's ``assist`` shows the phase, offset and estimated moments."""
+        def pair(value: Any) -> Any:
+            return tuple(value) if isinstance(value, (list, np.ndarray)) else value
+
+        try:
+            command = commands.StartAssist(
+                centre=_vector(centre, "assist.centre", "m, rad, rad"), roll_range_rad=pair(roll_range_rad),
+                pitch_range_rad=pair(pitch_range_rad), inertia_kgm2=pair(inertia_kgm2),
+                damping_nms_per_rad=pair(damping_nms_per_rad), stiffness_nm_per_rad=pair(stiffness_nm_per_rad),
+                deadband_nm=pair(deadband_nm), max_rate_radps=max_rate_radps, max_accel_radps2=max_accel_radps2,
+                force_limit_n=force_limit_n, duration_s=duration_s)
+        except CommandError as exc:
+            return commands.Reject(-1, commands.StartAssist.kind, str(exc))
+        return self.send(command)
+
+    def stop_assist(self, *, to_centre: bool = True) -> commands.Reply:
+        """End the assist: coast to rest, then glide back to the centre (or stay where it came to rest); then hold."""
+        return self.send(commands.StopAssist(to_centre=to_centre))
+
+    def set_disturbance(self, forces: npt.ArrayLike) -> commands.Reply:
+        """Test hook (loop started with ``LoopOptions(test_hooks=True)``, sim backend): a constant
+        external force on each slider of the virtual robot [N] (zeros remove it)."""
+        try:
+            command = commands.SetDisturbance(forces=_vector(forces, "disturbance.forces", "N"))
+        except CommandError as exc:
+            return commands.Reject(-1, commands.SetDisturbance.kind, str(exc))
+        return self.send(command)
 
     def park(self) -> commands.Reply:
         return self.send(commands.Park())

@@ -25,14 +25,24 @@ from server.control.trajectories.sources import SliderGoal
 from server.errors import CommandError
 
 __all__ = [
+    "ASSIST_ACCEL_MAX_RADPS2",
+    "ASSIST_DAMPING_RANGE",
+    "ASSIST_DEADBAND_MAX_NM",
+    "ASSIST_DURATION_RANGE",
+    "ASSIST_INERTIA_RANGE",
+    "ASSIST_RANGE_MAX_RAD",
+    "ASSIST_RATE_MAX_RADPS",
+    "ASSIST_STIFFNESS_MAX",
     "Ack",
     "COMMANDS",
     "Command",
     "CommandChannel",
+    "DISTURBANCE_MAX_N",
     "Disable",
     "ESTOP_CAUSE_BYTES",
     "EStop",
     "Enable",
+    "FORCE_LIMIT_MAX_N",
     "Heartbeat",
     "Home",
     "ID_RANGE",
@@ -44,13 +54,23 @@ __all__ = [
     "Reply",
     "Reset",
     "RunTrajectory",
+    "STREAM_BANDWIDTH_RANGE",
+    "STREAM_FADE_RANGE",
+    "STREAM_TIMEOUT_RANGE",
     "SelectController",
+    "SetDisturbance",
     "SetGains",
+    "StartAssist",
+    "StartStream",
     "StatusQuery",
     "StatusReply",
     "Stop",
+    "StopAssist",
+    "StopStream",
+    "StreamPose",
     "check",
     "estop_cause",
+    "force_limit",
     "show",
 ]
 
@@ -64,6 +84,8 @@ _MAX_TEXT = 2048
 """Longest message or reason of an answer [characters] (a longer one is cut)."""
 ID_RANGE = (-(1 << 63), 1 << 63)
 """Command ids are integers in [low, high): what an answer can carry back (int64)."""
+FORCE_LIMIT_MAX_N = 1e4
+"""Largest force limit of a force-guarded motion [N]."""
 ESTOP_CAUSE_BYTES = 96
 """Longest e-stop cause kept (UTF-8 bytes; as the shared e-stop word; a longer one is cut)."""
 _SHOW = reprlib.Repr()
@@ -129,6 +151,17 @@ def estop_cause(cause: object) -> str:
         text = show(cause)
     return text[:ESTOP_CAUSE_BYTES].encode("utf-8", "replace")[:ESTOP_CAUSE_BYTES].decode("utf-8", "ignore") \
         or "operator"
+
+
+def force_limit(value: Any) -> float | None:
+    """A force-guarded motion's limit (None: not guarded) as a float in (0, FORCE_LIMIT_MAX_N] [N],
+    or CommandError naming the field, unit and bound."""
+    if value is None:
+        return None
+    f = _finite(value, "trajectory.force_limit_n", "N")
+    if not 0.0 < f <= FORCE_LIMIT_MAX_N:
+        raise CommandError(f"trajectory.force_limit_n must be in (0, {FORCE_LIMIT_MAX_N:g}] [N], got {f!r}")
+    return f
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -222,12 +255,17 @@ class RunTrajectory(Command):
         trajectory: a trajectory object with ``duration`` and ``evaluate`` (in-process use:
             tests and :meth:`ControlLoop.submit`; it never crosses the socket).
         description: short text for the console and the run file's metadata.
+        force_limit_n: a force-guarded motion (None: not guarded): while it runs the loop
+            estimates the external force on the platform (a momentum observer on the model)
+            and, when the estimated resistance passes this [N], stops smoothly where it is and
+            latches ("force limit: ..." in the status) until a Reset.
     """
 
     plan: str = ""
     goal: SliderGoal | None = None
     trajectory: Any = None
     description: str = ""
+    force_limit_n: float | None = None
     kind: ClassVar[str] = "trajectory"
 
     def validate(self) -> None:
@@ -239,6 +277,7 @@ class RunTrajectory(Command):
                                f"{', '.join(given) or 'none'}")
         if not isinstance(self.description, str) or len(self.description) > 256:
             raise CommandError("trajectory.description must be a string of at most 256 characters")
+        force_limit(self.force_limit_n)
         if self.plan:
             from server.control.link.plan_shm import check_plan_name
 
@@ -408,9 +447,237 @@ class InjectFault(Command):
             raise CommandError(f"inject.channel must be one of 0, 1, 2, got {show(self.channel)}")
 
 
+def _in_range(value: Any, field: str, unit: str, low: float, high: float) -> float:
+    """A finite number in [low, high], or CommandError naming the field, its unit and the bounds."""
+    v = _finite(value, field, unit)
+    if not low <= v <= high:
+        raise CommandError(f"{field} must be in [{low:g}, {high:g}] [{unit}], got {v!r}")
+    return v
+
+
+STREAM_TIMEOUT_RANGE = (0.005, 10.0)
+"""Bounds of StartStream.timeout_s [s]."""
+STREAM_FADE_RANGE = (0.1, 60.0)
+"""Bounds of StartStream.fade_s [s]."""
+STREAM_BANDWIDTH_RANGE = (0.1, 50.0)
+"""Bounds of StartStream.bandwidth_hz [Hz]."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class StartStream(Command):
+    """Follow a stream of poses (:class:`StreamPose`) from the current reference (ready -> running).
+
+    Each sample is checked (workspace, soft stroke, slider speed and acceleration limits) and
+    smoothed by a rate- and acceleration-limited second-order tracker in slider space
+    (:mod:`server.control.trajectories.stream`); when no sample is accepted for ``timeout_s``
+    the platform fades to ``neutral`` over ``fade_s`` and then parks.
+
+    Attributes:
+        neutral: the pose a stale stream fades to (heave [m], roll [rad], pitch [rad]; inside the workspace).
+        timeout_s: a stream without an accepted sample for this long is stale [s], in [0.005, 10].
+        fade_s: duration of the fade to neutral [s], in [0.1, 60].
+        bandwidth_hz: natural frequency of the (critically damped) tracker [Hz], in [0.1, 50].
+        max_speed_mps: slider speed bound of the smoothed reference [m/s] (None: 0.8 x the slider
+            speed limit drive.max_speed·lead/2π; at most that limit).
+        max_accel_mps2: slider acceleration bound of the smoothed reference [m/s²] (None: 0.5 x
+            safety.braking_deceleration; at most that).
+    """
+
+    neutral: tuple[float, float, float]
+    timeout_s: float = 0.5
+    fade_s: float = 2.0
+    bandwidth_hz: float = 4.0
+    max_speed_mps: float | None = None
+    max_accel_mps2: float | None = None
+    kind: ClassVar[str] = "stream_start"
+
+    def validate(self) -> None:
+        super().validate()
+        _vector3(self.neutral, "stream_start.neutral", "m, rad, rad")
+        _in_range(self.timeout_s, "stream_start.timeout_s", "s", *STREAM_TIMEOUT_RANGE)
+        _in_range(self.fade_s, "stream_start.fade_s", "s", *STREAM_FADE_RANGE)
+        _in_range(self.bandwidth_hz, "stream_start.bandwidth_hz", "Hz", *STREAM_BANDWIDTH_RANGE)
+        for name, unit in (("max_speed_mps", "m/s"), ("max_accel_mps2", "m/s^2")):
+            value = getattr(self, name)
+            if value is not None and not _finite(value, f"stream_start.{name}", unit) > 0.0:
+                raise CommandError(f"stream_start.{name} must be > 0 [{unit}] (or None for the default), got {value!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class StreamPose(Command):
+    """One sample of a stream: the sender's time ``t`` [s] (strictly increasing) and the pose
+    (heave [m], roll [rad], pitch [rad]). Refused (and counted) when it is unreachable or asks
+    for a slider speed or acceleration beyond the limits; it is then not played."""
+
+    t: float
+    pose: tuple[float, float, float]
+    kind: ClassVar[str] = "stream_pose"
+
+    def validate(self) -> None:
+        super().validate()
+        _finite(self.t, "stream_pose.t", "s")
+        _vector3(self.pose, "stream_pose.pose", "m, rad, rad")
+
+
+@dataclass(frozen=True, kw_only=True)
+class StopStream(Command):
+    """End the stream: glide to the neutral pose over the stream's fade_s (``to_neutral``) or come to
+    rest where it is; then hold (running -> ready)."""
+
+    to_neutral: bool = True
+    kind: ClassVar[str] = "stream_stop"
+
+    def validate(self) -> None:
+        super().validate()
+        if not isinstance(self.to_neutral, bool):
+            raise CommandError(f"stream_stop.to_neutral must be True or False, got {show(self.to_neutral)}")
+
+
+DISTURBANCE_MAX_N = 1e4
+"""Largest test disturbance per slider [N]."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class SetDisturbance(Command):
+    """Test hook: a constant external force on each slider of the virtual robot [N] (sim backend,
+    loop started with ``LoopOptions(test_hooks=True)``; zeros remove it)."""
+
+    forces: tuple[float, float, float]
+    kind: ClassVar[str] = "disturbance"
+
+    def validate(self) -> None:
+        super().validate()
+        for f in _vector3(self.forces, "disturbance.forces", "N"):
+            if not abs(f) <= DISTURBANCE_MAX_N:
+                raise CommandError(f"disturbance.forces must be within ±{DISTURBANCE_MAX_N:g} [N], got {f!r}")
+
+
+ASSIST_RANGE_MAX_RAD = 0.6
+"""Largest magnitude of an assist range end about the centre [rad] (~34 deg; the workspace bounds it further)."""
+ASSIST_INERTIA_RANGE = (1e-3, 100.0)
+"""Bounds of StartAssist.inertia_kgm2 [kg·m²]."""
+ASSIST_DAMPING_RANGE = (1e-2, 1e4)
+"""Bounds of StartAssist.damping_nms_per_rad [N·m·s/rad]."""
+ASSIST_STIFFNESS_MAX = 1e4
+"""Largest StartAssist.stiffness_nm_per_rad [N·m/rad]."""
+ASSIST_DEADBAND_MAX_NM = 100.0
+"""Largest StartAssist.deadband_nm [N·m]."""
+ASSIST_RATE_MAX_RADPS = 1.0
+"""Largest StartAssist.max_rate_radps [rad/s] (57 deg/s; a patient's limit is usually far lower)."""
+ASSIST_ACCEL_MAX_RADPS2 = 20.0
+"""Largest StartAssist.max_accel_radps2 [rad/s²]."""
+ASSIST_DURATION_RANGE = (0.1, 3600.0)
+"""Bounds of StartAssist.duration_s [s]."""
+
+
+def _pair(value: Any, field: str, unit: str, low: float, high: float, *, open_low: bool = False
+          ) -> tuple[float, float]:
+    """(roll, pitch) values, each finite in [low, high] (or (low, high]), or CommandError naming field, unit, bound."""
+    if not isinstance(value, (tuple, list)) or len(value) != 2:
+        raise CommandError(f"{field} must be 2 finite numbers (roll, pitch) [{unit}] (a tuple), got {show(value)}")
+    out = tuple(_finite(v, field, unit) for v in value)
+    for v in out:
+        if not (low < v <= high if open_low else low <= v <= high):
+            span = f"({low:g}, {high:g}]" if open_low else f"[{low:g}, {high:g}]"
+            raise CommandError(f"{field} must be in {span} [{unit}] (roll, pitch), got {v!r}")
+    return out  # type: ignore[return-value]
+
+
+def _span(value: Any, field: str) -> tuple[float, float]:
+    """A (low, high) offset range [rad] with -ASSIST_RANGE_MAX_RAD <= low <= 0 <= high <= ASSIST_RANGE_MAX_RAD."""
+    if not isinstance(value, (tuple, list)) or len(value) != 2:
+        raise CommandError(f"{field} must be 2 finite numbers (low, high) [rad] (a tuple), got {show(value)}")
+    lo, hi = (_finite(v, field, "rad") for v in value)
+    m = ASSIST_RANGE_MAX_RAD
+    if not -m <= lo <= 0.0 <= hi <= m:
+        raise CommandError(f"{field} must be (low, high) with -{m:g} <= low <= 0 <= high <= {m:g} [rad] "
+                           f"(offsets about the centre), got {(lo, hi)!r}")
+    return lo, hi
+
+
+@dataclass(frozen=True, kw_only=True)
+class StartAssist(Command):
+    """Active-assisted exercise (ready -> running): the patient leads within a range.
+
+    The loop's momentum observer estimates the moments the patient puts on the platform; a
+    virtual inertia-damper(-spring) per axis (roll, pitch) turns them into the motion, heave held
+    at the centre's, the pose kept inside the range box (it slows into a bound and stops there)
+    and the workspace (:mod:`server.control.trajectories.assist`). The force guard stays on:
+    above ``force_limit_n`` of estimated resistance it stops smoothly and latches (as
+    RunTrajectory's). The platform must be at ``centre`` (within the trajectory start tolerance).
+
+    Attributes:
+        centre: the pose the range is about (heave [m], roll [rad], pitch [rad]; reachable).
+        roll_range_rad, pitch_range_rad: (low, high) offsets about the centre [rad],
+            -0.6 <= low <= 0 <= high <= 0.6; every corner and edge of the box must be reachable.
+        inertia_kgm2: virtual inertia (roll, pitch) [kg·m²], in [0.001, 100].
+        damping_nms_per_rad: virtual damping (roll, pitch) [N·m·s/rad], in [0.01, 10000]:
+            a steady moment w moves the axis at (w − deadband)/damping.
+        stiffness_nm_per_rad: spring back to the centre (roll, pitch) [N·m/rad], in [0, 10000] (0: none).
+        deadband_nm: moments below this do nothing (roll, pitch) [N·m], in [0, 100]; None: the
+            drives' static friction seen as a moment, at the worst pose of the box (~3.0 and ~3.4 N·m
+            on the default robot; :func:`server.control.trajectories.assist.default_deadband`).
+        max_rate_radps: rate limit of each axis [rad/s], in (0, 1] (the patient's speed limit).
+        max_accel_radps2: acceleration limit of each axis, also the braking into a bound [rad/s²], in (0, 20].
+        force_limit_n: the force guard's limit [N], in (0, 10000] (None: the estimate runs, no latch).
+        duration_s: the exercise ends after this [s], in [0.1, 3600], with a minimum-jerk return
+            to the centre (None: until StopAssist).
+    """
+
+    centre: tuple[float, float, float]
+    roll_range_rad: tuple[float, float]
+    pitch_range_rad: tuple[float, float]
+    inertia_kgm2: tuple[float, float] = (0.5, 0.5)
+    damping_nms_per_rad: tuple[float, float] = (20.0, 20.0)
+    stiffness_nm_per_rad: tuple[float, float] = (0.0, 0.0)
+    deadband_nm: tuple[float, float] | None = None
+    max_rate_radps: float = 0.35
+    max_accel_radps2: float = 2.0
+    force_limit_n: float | None = None
+    duration_s: float | None = None
+    kind: ClassVar[str] = "assist"
+
+    def validate(self) -> None:
+        super().validate()
+        _vector3(self.centre, "assist.centre", "m, rad, rad")
+        _span(self.roll_range_rad, "assist.roll_range_rad")
+        _span(self.pitch_range_rad, "assist.pitch_range_rad")
+        _pair(self.inertia_kgm2, "assist.inertia_kgm2", "kg*m^2", *ASSIST_INERTIA_RANGE)
+        _pair(self.damping_nms_per_rad, "assist.damping_nms_per_rad", "N*m*s/rad", *ASSIST_DAMPING_RANGE)
+        _pair(self.stiffness_nm_per_rad, "assist.stiffness_nm_per_rad", "N*m/rad", 0.0, ASSIST_STIFFNESS_MAX)
+        if self.deadband_nm is not None:
+            _pair(self.deadband_nm, "assist.deadband_nm", "N*m", 0.0, ASSIST_DEADBAND_MAX_NM)
+        for name, unit, high in (("max_rate_radps", "rad/s", ASSIST_RATE_MAX_RADPS),
+                                 ("max_accel_radps2", "rad/s^2", ASSIST_ACCEL_MAX_RADPS2)):
+            v = _finite(getattr(self, name), f"assist.{name}", unit)
+            if not 0.0 < v <= high:
+                raise CommandError(f"assist.{name} must be in (0, {high:g}] [{unit}], got {v!r}")
+        if self.force_limit_n is not None:
+            f = _finite(self.force_limit_n, "assist.force_limit_n", "N")
+            if not 0.0 < f <= FORCE_LIMIT_MAX_N:
+                raise CommandError(f"assist.force_limit_n must be in (0, {FORCE_LIMIT_MAX_N:g}] [N], got {f!r}")
+        if self.duration_s is not None:
+            _in_range(self.duration_s, "assist.duration_s", "s", *ASSIST_DURATION_RANGE)
+
+
+@dataclass(frozen=True, kw_only=True)
+class StopAssist(Command):
+    """End the active-assisted exercise: the push is ignored, the motion coasts to rest, then glides to
+    the centre by a minimum-jerk profile (``to_centre``) or stays where it came to rest; then hold
+    (running -> ready). Stop ends it too, holding at once where the reference is."""
+
+    to_centre: bool = True
+    kind: ClassVar[str] = "assist_stop"
+
+    def validate(self) -> None:
+        super().validate()
+        if not isinstance(self.to_centre, bool):
+            raise CommandError(f"assist_stop.to_centre must be True or False, got {show(self.to_centre)}")
+
+
 COMMANDS: Mapping[str, type[Command]] = {c.kind: c for c in (
     SelectController, SetGains, RunTrajectory, Jog, Home, Park, Enable, Disable, Stop, EStop, Reset, Heartbeat,
-    StatusQuery, InjectFault)}
+    StatusQuery, InjectFault, StartStream, StreamPose, StopStream, SetDisturbance, StartAssist, StopAssist)}
 """Every command class by its ``kind``."""
 
 

@@ -17,7 +17,8 @@ from typing import Any
 
 from server.control.safety.supervisor import SafetyState
 
-__all__ = ["LoopStatus", "MemoryUse", "NumbaCounts", "StageTiming", "StartupReport", "TimingReport"]
+__all__ = ["AssistStatus", "LoopStatus", "MemoryUse", "NumbaCounts", "StageTiming", "StartupReport", "StreamStatus",
+           "TimingReport"]
 
 
 def _num(value: Any) -> float | None:
@@ -144,6 +145,91 @@ class StartupReport:
 
 
 @dataclass(frozen=True)
+class StreamStatus:
+    """The streamed reference (the last stream since the loop started; StartStream).
+
+    Attributes:
+        phase: waiting, tracking, fading, stopping, parking, done, or ended (another source
+            replaced the stream: a Stop, a park, a fault) (:data:`server.control.trajectories.stream.PHASES`).
+        samples: samples accepted.
+        rejected: samples refused (not played).
+        stale: the stream went stale (no sample for its timeout) and faded to neutral.
+        last_rejection: why the last refused sample was refused ("" if none was).
+        age_s: loop time since the last accepted sample (or the start) [s].
+        blocked: periods the smoothed reference held at the workspace boundary.
+        reason: why the stream ended or is ending ("" while it runs).
+    """
+
+    phase: str
+    samples: int
+    rejected: int
+    stale: bool
+    last_rejection: str
+    age_s: float | None
+    blocked: int
+    reason: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"phase": self.phase, "samples": self.samples, "rejected": self.rejected, "stale": self.stale,
+                "last_rejection": self.last_rejection, "age_s": self.age_s, "blocked": self.blocked,
+                "reason": self.reason}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> StreamStatus:
+        return cls(str(d["phase"]), int(d["samples"]), int(d["rejected"]), bool(d["stale"]),
+                   str(d["last_rejection"]), _num(d.get("age_s")), int(d.get("blocked", 0)), str(d.get("reason", "")))
+
+
+@dataclass(frozen=True)
+class AssistStatus:
+    """The active-assisted exercise (the last one since the loop started; StartAssist).
+
+    Attributes:
+        phase: admitting, returning, stopping, done, or ended (another source replaced it: a
+            Stop, a force-guard stop, a park, a fault) (:data:`server.control.trajectories.assist.PHASES`).
+        centre: the pose the range is about (heave [m], roll [rad], pitch [rad]).
+        offset_rad: the present offset of the pose reference from the centre (roll, pitch) [rad].
+        rate_radps: its rate (roll, pitch) [rad/s].
+        moment_nm: the estimated moments on the platform (roll, pitch) [N·m], before the deadband.
+        heave_force_n: the estimated heave force [N] (not admitted: heave is held).
+        deadband_nm: the deadband in use (roll, pitch) [N·m].
+        at_bound: the range bounds the offset rests on ("pitch high", ...; "" none).
+        blocked: periods the reference held because the next step would have left the workspace.
+        elapsed_s: time since the start [s].
+        reason: why it ended or is ending ("" while it admits).
+    """
+
+    phase: str
+    centre: tuple[float, float, float]
+    offset_rad: tuple[float, float]
+    rate_radps: tuple[float, float]
+    moment_nm: tuple[float, float]
+    heave_force_n: float
+    deadband_nm: tuple[float, float]
+    at_bound: str
+    blocked: int
+    elapsed_s: float
+    reason: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"phase": self.phase, "centre": list(self.centre), "offset_rad": list(self.offset_rad),
+                "rate_radps": list(self.rate_radps), "moment_nm": list(self.moment_nm),
+                "heave_force_n": self.heave_force_n, "deadband_nm": list(self.deadband_nm), "at_bound": self.at_bound,
+                "blocked": self.blocked, "elapsed_s": self.elapsed_s, "reason": self.reason}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> AssistStatus:
+        def pair(key: str) -> tuple[float, float]:
+            a, b = d[key]
+            return float(a), float(b)
+
+        h, r, p = d["centre"]
+        return cls(str(d["phase"]), (float(h), float(r), float(p)), pair("offset_rad"), pair("rate_radps"),
+                   pair("moment_nm"), float(d["heave_force_n"]), pair("deadband_nm"), str(d["at_bound"]),
+                   int(d["blocked"]), float(d["elapsed_s"]), str(d["reason"]))
+
+
+@dataclass(frozen=True)
 class LoopStatus:
     """What :meth:`~server.control.runtime.loop.ControlLoop.status` reports.
 
@@ -167,6 +253,13 @@ class LoopStatus:
         memory: resident memory now [MB].
         numba: numba kernel counts now.
         timing: jitter and per-stage compute time.
+        stream: the last stream (None: none since the loop started).
+        force_limit_n: the force limit of the guarded motion running [N] (None: none runs).
+        force_estimate_n: the estimated resistance of the last force-guarded motion, latest
+            value [N] (None: no guarded motion yet); see :mod:`server.control.observer`.
+        force_latch: "force limit: estimated resistance X N > Y N" while the force guard's stop
+            is latched (new motions refused until a Reset), else "".
+        assist: the last active-assisted exercise (None: none since the loop started).
     """
 
     state: SafetyState
@@ -188,6 +281,11 @@ class LoopStatus:
     memory: MemoryUse
     numba: NumbaCounts
     timing: TimingReport
+    stream: StreamStatus | None = None
+    force_limit_n: float | None = None
+    force_estimate_n: float | None = None
+    force_latch: str = ""
+    assist: AssistStatus | None = None
 
     @property
     def rss_mb(self) -> float | None:
@@ -206,7 +304,9 @@ class LoopStatus:
                 "backend": self.backend, "source": self.source, "hardware": self.hardware,
                 "hardware_error": self.hardware_error, "period": self.period, "t": self.t,
                 "startup": self.startup.to_dict(), "memory": self.memory.to_dict(), "numba": self.numba.to_dict(),
-                "timing": self.timing.to_dict()}
+                "timing": self.timing.to_dict(), "stream": None if self.stream is None else self.stream.to_dict(),
+                "force_limit_n": self.force_limit_n, "force_estimate_n": _num(self.force_estimate_n),
+                "force_latch": self.force_latch, "assist": None if self.assist is None else self.assist.to_dict()}
 
     def to_json(self) -> str:
         """JSON text (what crosses the socket; :meth:`from_json` reads it back)."""
@@ -223,7 +323,11 @@ class LoopStatus:
                    hardware=str(d["hardware"]), hardware_error=str(d["hardware_error"]), period=float(d["period"]),
                    t=float(d["t"]), startup=StartupReport.from_dict(d["startup"]),
                    memory=MemoryUse.from_dict(d["memory"]), numba=NumbaCounts.from_dict(d["numba"]),
-                   timing=TimingReport.from_dict(d["timing"]))
+                   timing=TimingReport.from_dict(d["timing"]),
+                   stream=None if d.get("stream") is None else StreamStatus.from_dict(d["stream"]),
+                   force_limit_n=_num(d.get("force_limit_n")), force_estimate_n=_num(d.get("force_estimate_n")),
+                   force_latch=str(d.get("force_latch", "")),
+                   assist=None if d.get("assist") is None else AssistStatus.from_dict(d["assist"]))
 
     @classmethod
     def from_json(cls, text: str | bytes) -> LoopStatus:

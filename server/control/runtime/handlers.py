@@ -22,11 +22,14 @@ from server.control.homing import HardStopHoming
 from server.control.link import commands
 from server.control.registry import create_controller, normalize_name
 from server.control.safety.supervisor import SafetyState
+from server.control.trajectories.assist import AssistSettings, AssistSource, survey_range
 from server.control.trajectories.jog import JogLimiter
 from server.control.trajectories.sources import JogSource, SliderGoal
+from server.control.trajectories.stream import StreamSettings, StreamSource, slider_limits
 from server.errors import HardwareError, Prs3Error
 from server.io.hardware import Lifecycle, Status
 from server.io.homing import home_at_known_pose, parked_sliders
+from server.model import workspace as ws
 
 if TYPE_CHECKING:
     from server.control.runtime.loop import ControlLoop
@@ -98,6 +101,12 @@ def reset(loop: ControlLoop, cmd: commands.Reset) -> Answer:
     """Leave fault or estop for idle once the cause has cleared (re-configuring a failed card)."""
     hw, sup = loop.hw, loop.supervisor
     if sup.state not in (SafetyState.FAULT, SafetyState.ESTOP):
+        if loop.force_latch:
+            if sup.state is SafetyState.RUNNING:
+                return "the force guard's stop is still running: reset when it has come to rest"
+            message = loop.force_latch
+            loop.clear_force_latch()
+            return commands.Ack(cmd.id, cmd.kind, f"force latch cleared ({message})")
         return f"reset only leaves fault or estop, state is {sup.state.value}"
     if hw.state is Lifecycle.FINALIZED:
         return "the hardware could not be made safe after its failure and is finalized: restart the loop"
@@ -110,6 +119,8 @@ def reset(loop: ControlLoop, cmd: commands.Reset) -> Answer:
     if hw.read(loop.t, loop.period) is Status.OK:
         sup.release("hardware")
     decision = sup.reset(t=loop.t)
+    if decision:
+        loop.clear_force_latch()
     return None if decision else decision.reason
 
 
@@ -201,7 +212,7 @@ def jog(loop: ControlLoop, cmd: commands.Jog) -> Answer:
     if sup.state is SafetyState.RUNNING and isinstance(loop.source, JogSource):
         loop.source.request(cmd.rates, loop.t)
         return _limited(cmd, loop.source.limiter)
-    why = _needs(loop, SafetyState.READY, action="jog")
+    why = _needs(loop, SafetyState.READY, action="jog") or _latched(loop, "jog")
     if why:
         return why
     pose = loop.pose
@@ -229,12 +240,144 @@ def _limited(cmd: commands.Jog, limiter: JogLimiter) -> Answer:
 
 def run_trajectory(loop: ControlLoop, cmd: commands.RunTrajectory) -> Answer:
     """Play a checked plan (or a slider-space move) from the current reference."""
-    why = _needs(loop, SafetyState.READY, action="a trajectory")
+    why = _needs(loop, SafetyState.READY, action="a trajectory") or _latched(loop, "a trajectory")
     if why:
         return why
+    observer = None
+    if cmd.force_limit_n is not None:
+        observer = loop.make_observer()  # a Prs3Error is the rejection's reason
     if isinstance(cmd.trajectory, SliderGoal):
-        return loop.start_slider_move(cmd.trajectory, cmd.description)
-    return loop.start_playback(cmd.trajectory, cmd.description)
+        refused = loop.start_slider_move(cmd.trajectory, cmd.description)
+    else:
+        refused = loop.start_playback(cmd.trajectory, cmd.description)
+    if refused is None and observer is not None and cmd.force_limit_n is not None:
+        loop.guard_motion(observer, cmd.force_limit_n)
+        return commands.Ack(cmd.id, cmd.kind, f"force-guarded: stops and latches above an estimated resistance of "
+                                              f"{cmd.force_limit_n:g} N")
+    return refused
+
+
+def _latched(loop: ControlLoop, action: str) -> str:
+    """Why ``action`` is refused while the force guard's stop is latched ("" if it is not)."""
+    if loop.force_latch:
+        return f"{action} is refused while the force guard is latched ({loop.force_latch}): reset first"
+    return ""
+
+
+def start_stream(loop: ControlLoop, cmd: commands.StartStream) -> Answer:
+    """Follow a stream of pose samples from the current reference (ready -> running)."""
+    why = _needs(loop, SafetyState.READY, action="a stream") or _latched(loop, "a stream")
+    if why:
+        return why
+    speed_limit, accel_limit = slider_limits(loop.robot)
+    max_speed = 0.8 * speed_limit if cmd.max_speed_mps is None else cmd.max_speed_mps
+    max_accel = 0.5 * accel_limit if cmd.max_accel_mps2 is None else cmd.max_accel_mps2
+    if not max_speed <= speed_limit:
+        return (f"stream_start.max_speed_mps {max_speed:.4g} m/s exceeds the slider speed limit {speed_limit:.4g} m/s "
+                f"(drive.max_speed x screw_lead / 2 pi)")
+    if not max_accel <= accel_limit:
+        return (f"stream_start.max_accel_mps2 {max_accel:.4g} m/s^2 exceeds the slider acceleration limit "
+                f"{accel_limit:.4g} m/s^2 (safety.braking_deceleration)")
+    code = loop.pose_code(*cmd.neutral)
+    if code != 0:
+        return (f"stream_start.neutral {cmd.neutral} (heave m, roll, pitch rad) is outside the workspace: "
+                f"{ws.REASONS.get(code, code)}")
+    settings = StreamSettings(neutral=cmd.neutral, timeout_s=cmd.timeout_s, fade_s=cmd.fade_s,
+                              bandwidth_hz=cmd.bandwidth_hz, max_speed_mps=max_speed, max_accel_mps2=max_accel,
+                              sample_speed_mps=speed_limit, sample_accel_mps2=accel_limit)
+    return loop.start_stream(settings)
+
+
+def _stream(loop: ControlLoop, action: str) -> StreamSource | str:
+    src = loop.source
+    if isinstance(src, StreamSource) and src is loop.stream and loop.supervisor.state is SafetyState.RUNNING:
+        return src
+    return (f"{action} needs a running stream (StartStream first); state is {loop.supervisor.state.value}, "
+            f"source {src.name}")
+
+
+def stream_pose(loop: ControlLoop, cmd: commands.StreamPose) -> Answer:
+    """One sample of the stream: checked, then the tracker's target; refused (and counted) if not."""
+    src = _stream(loop, "a stream sample")
+    if isinstance(src, str):
+        return src
+    return src.push(cmd.t, cmd.pose, loop.t) or None
+
+
+def stop_stream(loop: ControlLoop, cmd: commands.StopStream) -> Answer:
+    """End the stream: to neutral over its fade_s, or to rest where it is; then hold."""
+    src = _stream(loop, "stream_stop")
+    if isinstance(src, str):
+        return src
+    if src.phase not in ("waiting", "tracking"):
+        return f"the stream is {src.phase} already ({src.reason})"
+    src.stop(loop.t, to_neutral=cmd.to_neutral)
+    return None
+
+
+def start_assist(loop: ControlLoop, cmd: commands.StartAssist) -> Answer:
+    """Start an active-assisted exercise at its centre (ready -> running): the range box checked
+    against the workspace (centre, corners, edge points), the rate limit against the slider speed
+    limit over the box, the start against the current reference; the force guard armed. ~0.3 ms."""
+    why = _needs(loop, SafetyState.READY, action="an assist") or _latched(loop, "an assist")
+    if why:
+        return why
+    centre = cmd.centre
+    code = loop.pose_code(*centre)
+    if code != 0:
+        return (f"assist.centre ({centre[0]:.4g} m, {math.degrees(centre[1]):.4g} deg, "
+                f"{math.degrees(centre[2]):.4g} deg) is outside the workspace: {ws.REASONS.get(code, code)}")
+    survey = survey_range(loop.robot, loop.pose_code, centre, cmd.roll_range_rad, cmd.pitch_range_rad)
+    if survey.problem:
+        return f"assist.roll_range_rad / pitch_range_rad: {survey.problem}"
+    speed_limit, _ = slider_limits(loop.robot)
+    speed = survey.speed_per_rate * cmd.max_rate_radps
+    if not speed <= speed_limit:
+        return (f"assist.max_rate_radps {cmd.max_rate_radps:.4g} rad/s on both axes asks up to {speed:.4g} m/s of a "
+                f"slider in the range, above the slider speed limit {speed_limit:.4g} m/s")
+    gap = float(np.abs(loop.robot.inverse_kinematics(*centre).sliders - np.asarray(loop.reference)).max())
+    tol = loop.options.trajectory_start_tolerance
+    if not gap <= tol:
+        return (f"assist.centre is {gap * 1e3:.3g} mm (slider heights) from the current reference (tolerance "
+                f"{tol * 1e3:g} mm): move the platform to the centre first")
+    fc = float(loop.robot.params.drive.coulomb_friction)
+    deadband = cmd.deadband_nm if cmd.deadband_nm is not None else (fc * survey.lever_m[0], fc * survey.lever_m[1])
+    settings = AssistSettings(centre=centre, roll_range=cmd.roll_range_rad, pitch_range=cmd.pitch_range_rad,
+                              inertia=cmd.inertia_kgm2, damping=cmd.damping_nms_per_rad,
+                              stiffness=cmd.stiffness_nm_per_rad, deadband=deadband, max_rate=cmd.max_rate_radps,
+                              max_accel=cmd.max_accel_radps2, duration=cmd.duration_s)
+    observer = loop.make_observer()  # a Prs3Error is the rejection's reason
+    refused = loop.start_assist(settings, observer, cmd.force_limit_n)
+    if refused:
+        return refused
+    guard = "no force limit" if cmd.force_limit_n is None else \
+        f"stops and latches above an estimated resistance of {cmd.force_limit_n:g} N"
+    return commands.Ack(cmd.id, cmd.kind, f"assisting: deadband {deadband[0]:.3g}, {deadband[1]:.3g} N*m "
+                                          f"(roll, pitch); {guard}")
+
+
+def stop_assist(loop: ControlLoop, cmd: commands.StopAssist) -> Answer:
+    """End the assist: coast to rest, then glide to the centre (or stay); then hold."""
+    src = loop.source
+    if not (isinstance(src, AssistSource) and src is loop.assist and loop.supervisor.state is SafetyState.RUNNING):
+        return (f"assist_stop needs a running assist (StartAssist first); state is {loop.supervisor.state.value}, "
+                f"source {src.name}")
+    if src.phase != "admitting":
+        return f"the assist is {src.phase} already ({src.reason})"
+    src.stop(loop.t, to_centre=cmd.to_centre)
+    return None
+
+
+def set_disturbance(loop: ControlLoop, cmd: commands.SetDisturbance) -> Answer:
+    """Test hook: a constant external force on each slider of the virtual robot [N]."""
+    if not loop.options.test_hooks:
+        return "a disturbance is a test hook: start the loop with LoopOptions(test_hooks=True)"
+    plant = getattr(loop.hw, "plant", None)
+    if plant is None or not callable(getattr(plant, "set_disturbance", None)):
+        return f"a disturbance needs the sim backend's virtual robot, not {type(loop.hw).__name__}"
+    plant.set_disturbance(cmd.forces)
+    log.warning("test hook: disturbance %s N on the sliders", cmd.forces)
+    return None
 
 
 HANDLERS: Mapping[type[commands.Command], Handler] = MappingProxyType({
@@ -249,8 +392,14 @@ HANDLERS: Mapping[type[commands.Command], Handler] = MappingProxyType({
     commands.Reset: reset,
     commands.RunTrajectory: run_trajectory,
     commands.SelectController: select_controller,
+    commands.SetDisturbance: set_disturbance,
     commands.SetGains: set_gains,
-    commands.Stop: stop,
+    commands.StartAssist: start_assist,
+    commands.StartStream: start_stream,
     commands.StatusQuery: status,
+    commands.Stop: stop,
+    commands.StopAssist: stop_assist,
+    commands.StopStream: stop_stream,
+    commands.StreamPose: stream_pose,
 })
 """The handler of every command type."""

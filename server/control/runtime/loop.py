@@ -53,7 +53,15 @@ from server.control.link import commands
 from server.control.link.options import LoopOptions
 from server.control.link.plan_shm import PlanChunk
 from server.control.link.shm import SharedState
-from server.control.link.status import LoopStatus, MemoryUse, NumbaCounts, StartupReport, TimingReport
+from server.control.link.status import (
+    AssistStatus,
+    LoopStatus,
+    MemoryUse,
+    NumbaCounts,
+    StartupReport,
+    StreamStatus,
+    TimingReport,
+)
 from server.control.registry import available_controllers, create_controller
 from server.control.runtime import handlers
 from server.control.runtime.intake import CommandIntake
@@ -62,6 +70,7 @@ from server.control.runtime.timing import PeriodicTimer, TimingStats
 from server.control.safety.limits import Limits
 from server.control.safety.supervisor import OUTPUT_STATES, SafetyEvent, SafetyState, Supervisor
 from server.control.trajectories import JointTrajectory
+from server.control.trajectories.assist import AssistSettings, AssistSource
 from server.control.trajectories.braking import BrakingSource
 from server.control.trajectories.jog import JogLimiter, pose_code_function
 from server.control.trajectories.sources import (
@@ -72,12 +81,13 @@ from server.control.trajectories.sources import (
     SliderGoal,
     SliderMove,
 )
+from server.control.trajectories.stream import SmoothStop, StreamSettings, StreamSource
 from server.errors import HardwareError, Prs3Error
 from server.io.hardware import HardwareInterface, Lifecycle, Status
 from server.io.homing import parked_sliders
 from server.model.robot import Robot
 
-__all__ = ["ControlLoop"]
+__all__ = ["ControlLoop", "FORCE_OBSERVER_GAIN_PER_S", "FORCE_STOP_MIN_S", "ObserverFactory"]
 
 log = logging.getLogger("prs3.loop")
 
@@ -85,6 +95,14 @@ _LAW_CAUSES = frozenset({"estimation", "instability", "saturation_time", "slider
 """Latch causes that blame the law in charge: a category-1 stop then brakes with the fallback law."""
 _FALLBACK_LAW = "pd-g"
 """Law of a category-1 stop when the one in charge failed (PD + gravity, default gains)."""
+FORCE_OBSERVER_GAIN_PER_S = 50.0
+"""Gain K of the force guard's momentum observer [1/s] (the estimate's time constant is 1/K: 20 ms)."""
+FORCE_STOP_MIN_S = 0.1
+"""Shortest smooth stop of the force guard [s]; its peak deceleration is a quarter of
+``safety.braking_deceleration`` (:class:`~server.control.trajectories.stream.SmoothStop`)."""
+ObserverFactory = Callable[[Any, float], Any]
+"""``factory(model, period) -> observer`` with ``update(sliders, velocity, forces) -> (3,)`` external
+slider forces [N] and ``resistance(external) -> float`` [N] (:mod:`server.control.observer`)."""
 
 
 def _triple(gain: np.ndarray) -> tuple[float, float, float]:
@@ -158,6 +176,19 @@ class ControlLoop:
         self.park_goal = (low + o.park_clearance,) * 3
         self.log_events: list[SafetyEvent] = []
         self.startup: dict[str, Any] = {}
+        self.stream: StreamSource | None = None
+        """The last stream started (its counts stay in the status after it ended)."""
+        self.observer_factory: ObserverFactory | None = None
+        """Builds the force guard's observer (None: :class:`server.control.observer.MomentumObserver`)."""
+        self._observer: Any = None
+        self._guard: _ForceGuard | None = None
+        self.force_latch = ""
+        """The force guard's latched stop ("force limit: ..."; "" when none): new motions are
+        refused until a Reset clears it."""
+        self.force_estimate: float | None = None
+        """The latest estimated resistance of a force-guarded motion [N] (None before the first)."""
+        self.assist: AssistSource | None = None
+        """The last active-assisted exercise started (its state stays in the status after it ended)."""
 
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
@@ -169,10 +200,11 @@ class ControlLoop:
     def warm_up_steps(self) -> int:
         """How many steps :meth:`warm_up` reports: one per registered law, then braking, the
         workspace check and the jog path."""
-        return len(self.registry) + 3
+        return len(self.registry) + 4
 
     def warm_up(self, progress: Callable[[str, str], None] | None = None) -> None:
-        """Run every registered law, the workspace check and the jog path once at the home pose,
+        """Run every registered law, the workspace check, the jog path and the force guard's
+        observer once at the home pose,
         so that no compilation or cache load (numba) or first-call cost lands inside a
         real-time period later (the process test checks that none happens in a session).
 
@@ -207,6 +239,20 @@ class ControlLoop:
         jog = JogSource(self.robot, JogLimiter(self.robot.params), (fk.heave, fk.roll, fk.pitch))
         jog.request((1e-3, 0.0, 0.0), 0.0)
         jog.step(self.period, self.period)
+        # the assist path too: its kernels take writable buffers (another signature than the jog's)
+        centre = (fk.heave, fk.roll, fk.pitch)
+        assist = AssistSource(self.robot, self._code, AssistSettings(centre, (-1e-3, 1e-3), (-1e-3, 1e-3), (1.0, 1.0),
+                                                                     (1.0, 1.0)), 0.0)
+        assist.observe(self._zeros)
+        assist.step(self.period, self.period)
+        say("observer", "preparing the force guard's observer")
+        try:  # built once here (its kernel compiled or loaded now, not in a period); reset per motion
+            observer = self._observer = self._build_observer()
+            for _ in range(2):
+                observer.update(home, self._zeros, self._zeros)
+            observer.reset()
+        except Prs3Error as exc:
+            log.warning("force-guarded motions unavailable: %s", exc)
 
     def shutdown(self) -> None:
         """0 V, amplifiers off, devices released."""
@@ -279,6 +325,8 @@ class ControlLoop:
                     reference = ref.position
                     self._ref = ref.position
                     self._last_reference = ref
+                    if self._guard is not None:
+                        self._guard_step(t, sliders, js.velocity, self._forces, js.pose)
                 else:
                     t_e = clock()
                     js, _ = self.cycle.estimate(dt, sliders.copy())
@@ -442,6 +490,14 @@ class ControlLoop:
         if sup.state is SafetyState.RUNNING and src.done:
             self._hold_here(t, f"{src.name} finished")
             sup.request(SafetyState.READY, t=t, reason=f"{src.name} finished")
+        elif sup.state is SafetyState.RUNNING and (stream := self.stream) is not None and src is stream \
+                and stream.park_requested:
+            stream.park_requested = False
+            why = self._park(t, f"stream stale: {stream.reason}")
+            if why:  # parking refused: hold where the fade ended
+                log.warning("stream faded to neutral but parking was refused (%s): holding", why)
+                self._hold_here(t, "stream faded")
+                sup.request(SafetyState.READY, t=t, reason="stream faded to neutral")
         elif sup.state is SafetyState.PARKING and src.done:
             if self.options.park_then == "disable":
                 sup.request(SafetyState.IDLE, t=t, reason="parked")
@@ -549,8 +605,10 @@ class ControlLoop:
         """
         ctl, o = self.cycle.controller, self.options
         hits, compiled = numba_cache_counts()
+        stream, guard, assist = self.stream, self._guard, self.assist
         return LoopStatus(
-            state=self.supervisor.state, cause=str(self.supervisor.cause or ""), homed=bool(self.supervisor.homed),
+            state=self.supervisor.state, cause=str(self.supervisor.cause or self.force_latch),
+            homed=bool(self.supervisor.homed),
             controller=ctl.name, gains={k: _triple(v) for k, v in ctl.gains.items()},
             controllers=tuple(self.controller_names), states=tuple(s.value for s in SafetyState),
             robot_file=None if o.robot_file is None else str(o.robot_file),
@@ -558,7 +616,17 @@ class ControlLoop:
             backend=str(self.robot.params.hardware.backend), source=str(self.source.name),
             hardware=str(self.hw.state.value), hardware_error=str(self.hw.last_error or ""), period=self.period,
             t=self.t, startup=StartupReport.from_dict(self.startup), memory=MemoryUse.from_dict(resident_memory()),
-            numba=NumbaCounts(hits, compiled), timing=TimingReport.from_summary(self.timing.summary()))
+            numba=NumbaCounts(hits, compiled), timing=TimingReport.from_summary(self.timing.summary()),
+            stream=None if stream is None else StreamStatus(
+                stream.phase if stream is self.source or stream.phase in ("parking", "done") else "ended",
+                stream.samples, stream.rejected, stream.stale, stream.last_rejection, stream.age(self.t),
+                stream.blocked, stream.reason),
+            force_limit_n=None if guard is None else guard.limit, force_estimate_n=self.force_estimate,
+            force_latch=self.force_latch,
+            assist=None if assist is None else AssistStatus(
+                assist.phase if assist is self.source or assist.phase == "done" else "ended",
+                assist.settings.centre, assist.offset, assist.rate, assist.moment, assist.heave_force,
+                assist.settings.deadband, assist.at_bound, assist.blocked, assist.elapsed, assist.reason))
 
     # -- what the command handlers use -------------------------------------------------------------
     @property
@@ -658,6 +726,100 @@ class ControlLoop:
                                  min_duration=goal.duration)
         return None
 
+    # -- the streamed reference ------------------------------------------------------------------
+    def start_stream(self, settings: StreamSettings) -> str | None:
+        """Follow a stream of samples from the current reference (None), or say why not."""
+        start = self._ref if math.isfinite(self._ref[0]) else tuple(self.hw.positions)
+        source = StreamSource(self.robot, self._code, settings, start, self.t, soft_stroke=self.limits.soft_stroke)
+        decision = self.supervisor.request(SafetyState.RUNNING, t=self.t, reason="stream")
+        if not decision:
+            return decision.reason
+        self.source = self.stream = source
+        return None
+
+    # -- the active-assisted exercise ---------------------------------------------------------------
+    def start_assist(self, settings: AssistSettings, observer: Any, force_limit_n: float | None) -> str | None:
+        """Start an active-assisted exercise at its centre (None), or say why not. ``observer``
+        (:meth:`make_observer`) feeds the source its estimate every period; above
+        ``force_limit_n`` [N] (None: no limit) the force guard stops and latches."""
+        source = AssistSource(self.robot, self._code, settings, self.t)
+        decision = self.supervisor.request(SafetyState.RUNNING, t=self.t, reason="assist")
+        if not decision:
+            return decision.reason
+        self.source = self.assist = source
+        self.guard_motion(observer, force_limit_n, sink=source.observe)
+        return None
+
+    # -- the force guard ------------------------------------------------------------------------------
+    def make_observer(self) -> Any:
+        """The force guard's observer, reset for a new motion: :attr:`observer_factory`'s, or the
+        momentum observer built by :meth:`warm_up` (built here if it was not: in-process use).
+
+        Raises:
+            Prs3Error: no observer can be built (its message says why).
+        """
+        factory = self.observer_factory
+        if factory is not None:
+            return factory(self.model, self.period)
+        if self._observer is None:
+            self._observer = self._build_observer()
+        self._observer.reset()
+        return self._observer
+
+    def _build_observer(self) -> Any:
+        try:
+            from server.control.observer import MomentumObserver
+        except ImportError as exc:
+            raise Prs3Error(f"force-guarded motions need the momentum observer (server.control.observer): {exc}") \
+                from None
+        return MomentumObserver(self.model, self.period, FORCE_OBSERVER_GAIN_PER_S)
+
+    def guard_motion(self, observer: Any, limit_n: float | None, *,
+                     sink: Callable[[np.ndarray], None] | None = None) -> None:
+        """Watch the motion that just started (the current source) with ``observer``: above
+        ``limit_n`` [N] of estimated resistance (None: no limit) it stops smoothly and latches;
+        ``sink`` gets each period's external slider forces [N] (the assist's admittance)."""
+        self._guard = _ForceGuard(self.source, observer, None if limit_n is None else float(limit_n), sink)
+        self.force_estimate = None
+
+    def clear_force_latch(self) -> bool:
+        """Clear the force guard's latch (a Reset); whether there was one."""
+        was = bool(self.force_latch)
+        self.force_latch = ""
+        return was
+
+    def _guard_step(self, t: float, sliders: np.ndarray, velocity: np.ndarray, forces: np.ndarray,
+                    pose: Any) -> None:
+        """One observer update of the guarded motion; above the limit: the smooth stop and the latch."""
+        guard = self._guard
+        assert guard is not None
+        if self.source is not guard.source or self.supervisor.state is not SafetyState.RUNNING:
+            self._guard = None  # the motion ended, was stopped or replaced
+            return
+        try:
+            external = guard.observer.update(sliders, velocity, forces, pose=pose)
+            resistance = float(guard.observer.resistance(external))
+            if guard.sink is not None:
+                guard.sink(external)
+        except Exception as exc:  # the observer failed: stop as if the limit were passed (never a crash)
+            self._force_stop(t, f"force guard failed ({type(exc).__name__}: {exc}): stopped")
+            return
+        self.force_estimate = resistance
+        limit = guard.limit
+        if limit is None:
+            if not math.isfinite(resistance):
+                self._force_stop(t, f"force guard: the estimated resistance is {resistance} N: stopped")
+        elif not resistance <= limit:  # NaN stops too
+            self._force_stop(t, f"force limit: estimated resistance {resistance:.4g} N > {limit:.4g} N")
+
+    def _force_stop(self, t: float, message: str) -> None:
+        ref = self.last_reference
+        self._guard = None
+        self.force_latch = message
+        decel = 0.25 * self.robot.params.safety.braking_deceleration
+        self.source = SmoothStop(ref.position, ref.velocity, decel, t, min_duration=FORCE_STOP_MIN_S, name="force-stop")
+        log.warning("%s: stopping smoothly where it is; latched until a reset", message)
+
     def check_plan(self, joint: JointTrajectory | PlanChunk) -> str:
         """A planned trajectory the loop may play (:meth:`CommandIntake.check_plan`)."""
         return self.intake.check_plan(joint)
@@ -671,6 +833,17 @@ class ControlLoop:
             return (f"trajectory starts {gap * 1e3:.3g} mm from the current reference (tolerance {tol * 1e3:g} mm): "
                     f"start it at the current pose")
         return ""
+
+
+class _ForceGuard:
+    """A force-guarded motion in progress: its source, the observer, the limit [N] (None: none), the
+    consumer of the estimate (None: none)."""
+
+    __slots__ = ("limit", "observer", "sink", "source")
+
+    def __init__(self, source: Any, observer: Any, limit: float | None,
+                 sink: Callable[[np.ndarray], None] | None = None) -> None:
+        self.source, self.observer, self.limit, self.sink = source, observer, limit, sink
 
 
 class _Braking:
