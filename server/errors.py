@@ -26,6 +26,7 @@ __all__ = [
     "RunFileError",
     "SafetyError",
     "SceneError",
+    "ScriptError",
     "SharedStateError",
     "SingularityError",
     "TokenFileError",
@@ -41,6 +42,17 @@ class Prs3Error(Exception):
 
 class ConfigError(Prs3Error, ValueError):
     """A robot or model file, or an option, is missing a key, has a wrong type or a value out of bounds."""
+
+
+class ScriptError(ConfigError):
+    """A motion script is malformed: ``line`` (1-based, None if unknown) and ``key`` (dotted,
+    e.g. ``segments[2].amplitude_deg``, segments counted from 1) locate it; the message names
+    the line, the key, the unit and the bound."""
+
+    def __init__(self, message: str, *, line: int | None = None, key: str = "") -> None:
+        super().__init__(message)
+        self.line = line
+        self.key = key
 
 
 class KinematicsError(Prs3Error, ValueError):

@@ -19,7 +19,7 @@ __all__ = ["build_parser", "main"]
 
 # Module (under server.cli) per command group, in the order `prs3 --help` lists them.
 _COMMAND_MODULES: tuple[str, ...] = ("config", "kinematics", "identify", "controllers", "experiment", "runs", "twin",
-                                     "bench", "serve")
+                                     "script", "patient", "bench", "serve")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,7 +1,8 @@
 """Guard test: imports run one way through the layers (README, Layout).
 
 Top level: errors <- model <- io <- control <- runs <- experiments, twin (the digital twin; one
-rank: it may use the experiments' run records) <- bench <- cli (and the console). Inside
+rank: it may use the experiments' run records), scripts (the motion scripts: they run on the
+twin's virtual robot) <- bench <- cli (and the console). Inside
 control: the laws (modules directly in ``server/control/``) <- trajectories <- safety <- link
 <- runtime. Every import counts, also one inside a function or under
 ``TYPE_CHECKING``: a lazy import is still a dependency.
@@ -18,8 +19,8 @@ import server
 
 ROOT = Path(server.__file__).resolve().parent
 
-TOP = {"errors": 0, "model": 1, "io": 2, "control": 3, "runs": 4, "experiments": 5, "twin": 5, "bench": 6,
-       "console": 6, "cli": 7}
+TOP = {"errors": 0, "model": 1, "io": 2, "control": 3, "runs": 4, "experiments": 5, "twin": 5, "scripts": 5,
+       "bench": 6, "console": 6, "cli": 7}
 """Rank of each top-level part; a module may import parts of its own rank or below."""
 
 CONTROL = {"": 0, "trajectories": 1, "safety": 2, "link": 3, "runtime": 4}
