@@ -4,6 +4,7 @@
 
 import uPlot from "./vendor/uplot/uPlot.esm.js";
 import { initRuns } from "./runs.js";
+import { initScripts } from "./scripts.js";
 import { initTwin } from "./twin.js";
 
 const $ = (id) => document.getElementById(id);
@@ -1118,7 +1119,8 @@ async function renewLease() {
 
 // For the browser tests and for debugging from the console: read-only views of the page state.
 window.prs3 = { state: S, plots: () => plots, buffers: () => buf, clientId };
-// the Runs panel (web/runs.js) and the Twin panel (web/twin.js)
+// the Runs panel (web/runs.js), the Twin panel (web/twin.js), motion scripts (web/scripts.js)
 const runsPanel = initRuns({ api, feedback, command, state: S, uPlot, css, REASONS });
 initTwin({ api, feedback, command, state: S, trajectoryRequest, pollStatus, REASONS });
+initScripts({ api, feedback, command, state: S, uPlot, css, REASONS });  // web/scripts.js
 start();

@@ -34,8 +34,10 @@ from fastapi.staticfiles import StaticFiles
 from server.console import models
 from server.console.auth import Lease, OperatorToken, token_matches
 from server.console.config import ConsoleConfig
+from server.console.live_api import LiveService, live_router
 from server.console.replay import FRAME_INTERVAL, ReplayManager
 from server.console.runs_api import RunsContext, runs_router
+from server.console.scripts_api import ScriptsService, scripts_router
 from server.console.service import LoopService
 from server.console.stream import StreamHub
 from server.console.twin_api import TwinService, twin_router
@@ -174,6 +176,8 @@ def create_app(service: LoopService, token: OperatorToken, *, config: ConsoleCon
     runs = RunsContext(service)
     replay = ReplayManager()
     twin = TwinService(service, runs)
+    scripts = ScriptsService(service, scene=scene)  # motion scripts (server/console/scripts_api.py)
+    live = LiveService(service)  # live UDP telemetry cueing (server/console/live_api.py)
     stream.add_frames(replay.stream_frame, FRAME_INTERVAL)
     if scene is not None and hasattr(scene, "set_replay"):
         scene.set_replay(replay.scene_pose)
@@ -188,6 +192,8 @@ def create_app(service: LoopService, token: OperatorToken, *, config: ConsoleCon
             if scene is not None and hasattr(scene, "set_replay"):
                 scene.set_replay(None)
             await asyncio.to_thread(twin.close)
+            scripts.close()
+            live.close()
             runs.close()
 
     app = FastAPI(title="prs3 operator console", version="1", docs_url=None, redoc_url=None, lifespan=lifespan,
@@ -413,6 +419,8 @@ def create_app(service: LoopService, token: OperatorToken, *, config: ConsoleCon
     # -- runs, replay, twin ---------------------------------------------------------------------------
     app.include_router(runs_router(runs, replay, authorized))
     app.include_router(twin_router(twin, authorized))
+    app.include_router(scripts_router(scripts, authorized, operator))
+    app.include_router(live_router(live, operator))
 
     # -- the page and the docs ------------------------------------------------------------------------
     _mount_scene(app, scene, cfg.allowed_origins)

@@ -46,7 +46,7 @@ FIELD_UNITS: dict[str, str] = {
     "heave_mps": "m/s", "roll_dps": "deg/s", "pitch_dps": "deg/s", "frequency_hz": "Hz", "phase_deg": "deg",
     "amplitude": "m for heave, deg for roll/pitch", "offset": "m for heave, deg for roll/pitch", "cycles": "cycles",
     "gains": "the gain's unit (GET /api/controllers)", "speed": "× real time", "t_s": "s", "payload_kg": "kg",
-    "friction_scale": "× the model's friction", "samples": "runs",
+    "friction_scale": "× the model's friction", "samples": "runs", "force_limit_n": "N",
 }
 """Unit of each request field by name (quoted by the 422 messages)."""
 
