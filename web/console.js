@@ -496,7 +496,8 @@ function renderStatus() {
 
   const cause = $("st-cause");
   let words = "";
-  if (phase === "failed") words = "start failed: " + st.error;
+  if (phase === "failed") words = (loop ? "loop lost: " : "start failed: ") + st.error;
+  else if (st.stalled) words = "loop stalled: " + st.stalled;
   else if (phase === "starting") words = st.progress ? st.progress.message || st.progress.stage : "starting";
   else if (phase === "stopping") words = "console is stopping";
   else if (loop) {
@@ -505,7 +506,8 @@ function renderStatus() {
   }
   cause.textContent = words;
   cause.title = words;
-  cause.className = "cause" + (state === "estop" ? " is-estop" : state === "fault" || phase === "failed" ? " is-fault" : "");
+  cause.className = "cause" + (state === "estop" ? " is-estop"
+    : state === "fault" || phase === "failed" || st.stalled ? " is-fault" : "");
 
   const banner = $("estop-banner");
   if (state === "estop" || state === "fault") {
