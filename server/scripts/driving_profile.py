@@ -71,7 +71,15 @@ _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 
 @dataclass(frozen=True)
 class DrivingProfile:
-    """The classical washout's parameters, in the file's units (keys and bounds: :data:`PROFILE_KEYS`)."""
+    """The classical washout's parameters, in the file's units (keys and bounds: :data:`PROFILE_KEYS`).
+
+    The defaults were chosen with ``prs3 script compare`` (the vestibular score) on the shipped
+    city drive and the synthetic launch-and-braking, lane change, cornering and bumpy road (seed
+    1): roll and pitch at half scale with a 1.5 Hz tilt low-pass score 6.90 in total, against
+    7.35 at full scale with 0.5 Hz and 8.96 for no motion, and beat no motion on every one of the
+    five logs (full scale did worse than no motion on the city drive and the lane change: its
+    false cues cost more than its true ones gave).
+    """
 
     heave_gain: float = 1.0
     heave_limit_m: float = 0.1
@@ -80,15 +88,15 @@ class DrivingProfile:
     heave_hp_hz: float = 0.6
     heave_hp_damping: float = 1.0
     heave_return_hz: float = 0.08
-    roll_gain: float = 1.0
+    roll_gain: float = 0.5
     roll_limit_deg: float = 20.0
     roll_invert: bool = False
     roll_isolate: bool = False
-    pitch_gain: float = 1.0
+    pitch_gain: float = 0.5
     pitch_limit_deg: float = 20.0
     pitch_invert: bool = False
     pitch_isolate: bool = False
-    tilt_lp_hz: float = 0.5
+    tilt_lp_hz: float = 1.5
     tilt_lp_damping: float = 1.0
     tilt_rate_limit_dps: float = 3.0
     onset_gain: float = 1.0

@@ -17,7 +17,7 @@ from server.cli import main
 from server.scripts.driving_profile import PROFILE_KEYS
 from server.scripts.telemetry import synthetic_drive, write_telemetry_csv
 
-SOFT = "roll_gain = 0.5\npitch_gain = 0.6\ntilt_rate_limit_dps = 2.5\n"
+SOFT = "roll_gain = 0.3\npitch_gain = 0.6\ntilt_rate_limit_dps = 2.5\n"
 # a profile that cues nothing: every channel's gain 0 (the platform stays at neutral)
 STILL = "heave_gain = 0.0\nroll_gain = 0.0\npitch_gain = 0.0\nonset_gain = 0.0\n"
 
@@ -44,7 +44,7 @@ def test_save_list_show_export_round_trip(capsys: pytest.CaptureFixture[str], tm
     names = [r["name"] for r in _json(capsys, "script", "profiles", "list", *data)["profiles"]]
     assert names == ["default", "soft"]
     shown = _json(capsys, "script", "profiles", "show", "soft", *data)
-    assert shown["profile"]["roll_gain"] == 0.5 and shown["profile"]["tilt_rate_limit_dps"] == 2.5
+    assert shown["profile"]["roll_gain"] == 0.3 and shown["profile"]["tilt_rate_limit_dps"] == 2.5
     assert {r["key"]: r["unit"] for r in shown["keys"]}["tilt_rate_limit_dps"] == "deg/s"
     out = tmp_path / "exported.toml"
     _json(capsys, "script", "profiles", "export", "soft", str(out), *data)

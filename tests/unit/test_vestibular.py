@@ -103,3 +103,18 @@ def test_compare_profiles_ranks_best_first(robot):
     assert ranked[0].total < ranked[1].total and ranked[1].motion_space_used == 0.0
     with pytest.raises(ConfigError):
         compare_profiles(log, {}, robot, DT)
+
+
+@pytest.mark.parametrize("log", ["city_drive.csv", "lane_change", "cornering"])
+def test_the_default_profile_feels_closer_to_the_car_than_no_motion(robot, log):
+    """The defaults were tuned so that the cue beats a still platform on the shipped logs (full
+    scale tilt did worse than nothing on the city drive and the lane change: its false cues)."""
+    from server.scripts.script import EXAMPLES_DIR
+    from server.scripts.telemetry import read_telemetry_csv
+    from server.scripts.washout import DEFAULT_PROFILE
+
+    tel = read_telemetry_csv(EXAMPLES_DIR / log) if log.endswith(".csv") else synthetic_drive(log, seed=1)
+    still = replace(DEFAULT_PROFILE, heave_gain=0.0, roll_gain=0.0, pitch_gain=0.0)
+    scores = {s.name: s for s in compare_profiles(tel, {"default": DEFAULT_PROFILE, "still": still}, robot, 0.01)}
+    assert scores["default"].total < scores["still"].total, (scores["default"].total, scores["still"].total)
+    assert scores["default"].motion_space_used > 0.05 and scores["still"].motion_space_used == 0.0

@@ -27,6 +27,9 @@ from server.scripts.washout import ClassicalWashout, cue, cue_trajectory, worksp
 
 T = 0.01  # filter period of most tests [s]
 
+UNIT = replace(DEFAULT_PROFILE, roll_gain=1.0, pitch_gain=1.0)
+"""The default profile at unit scale: the filters' analytic responses are stated for it."""
+
 
 @pytest.fixture(scope="module")
 def robot():
@@ -77,17 +80,17 @@ def test_heave_ramp_and_sine_match_lsim(robot, shape):
 
 def test_tilt_lowpass_step_ramp_sine(robot):
     """Tilt LP (ζ = 1): step A(1 − (1 + ωt)e^{−ωt}), ramp a(t − 2/ω + (t + 2/ω)e^{−ωt}), sine gain ω²/(ω² + Ω²)."""
-    w = 2 * math.pi * DEFAULT_PROFILE.tilt_lp_hz
-    step = cue(_log(6.0, ax=-0.5), DEFAULT_PROFILE, robot, T)
+    w = 2 * math.pi * UNIT.tilt_lp_hz
+    step = cue(_log(6.0, ax=-0.5), UNIT, robot, T)
     t = step.t
     np.testing.assert_allclose(step.channels["specific_force_x_lp"], -0.5 * (1 - (1 + w * t) * np.exp(-w * t)),
                                atol=1e-12)
-    ramp = cue(_log(4.0, ay=lambda t: 0.1 * t), DEFAULT_PROFILE, robot, T)
+    ramp = cue(_log(4.0, ay=lambda t: 0.1 * t), UNIT, robot, T)
     t = ramp.t
     np.testing.assert_allclose(ramp.channels["specific_force_y_lp"],
                                0.1 * (t - 2 / w + (t + 2 / w) * np.exp(-w * t)), atol=1e-12)
     big_w = 2 * math.pi * 0.4
-    sine = cue(_log(30.0, ax=lambda t: 0.3 * np.sin(big_w * t)), DEFAULT_PROFILE, robot, T)
+    sine = cue(_log(30.0, ax=lambda t: 0.3 * np.sin(big_w * t)), UNIT, robot, T)
     late = sine.t > 15.0
     t = sine.t[late]
     steady = 0.3 * w * w / (w * w + big_w**2) * np.sin(big_w * t - 2 * math.atan(big_w / w))
@@ -97,12 +100,12 @@ def test_tilt_lowpass_step_ramp_sine(robot):
 
 def test_onset_highpass_of_rates(robot):
     """Onset angle of a rate step R: R(1 − e^{−ω_o t})/ω_o (high-pass s/(s+ω_o), integrated); sine: lsim."""
-    wo = 2 * math.pi * DEFAULT_PROFILE.onset_hp_hz
+    wo = 2 * math.pi * UNIT.onset_hp_hz
     R = math.radians(1.0)
-    res = cue(_log(5.0, pitch_rate=R), DEFAULT_PROFILE, robot, T)
+    res = cue(_log(5.0, pitch_rate=R), UNIT, robot, T)
     np.testing.assert_allclose(res.channels["pitch_onset"], R * (1 - np.exp(-wo * res.t)) / wo, atol=1e-12)
     u = lambda t: math.radians(2.0) * np.sin(3.0 * t)  # noqa: E731
-    res = cue(_log(5.0, roll_rate=u), DEFAULT_PROFILE, robot, T)
+    res = cue(_log(5.0, roll_rate=u), UNIT, robot, T)
     np.testing.assert_allclose(res.channels["roll_onset"], _lsim([1], [1, wo], u(res.t), res.t), atol=1e-12)
 
 
@@ -146,14 +149,17 @@ def test_signs(robot, ax, ay, axis, sign):
     assert np.all(np.abs(res.pose[:, 3 - axis] - res.limits.neutral[3 - axis]) < 1e-12)  # the other tilt stays
 
 
+@pytest.mark.parametrize("unit_gain", [True, False])
 @pytest.mark.parametrize(("ax", "ay"), [(-1.2, 0.0), (0.0, 0.9), (1.0, -0.7)])
-def test_steady_specific_force_is_reproduced_by_tilt(robot, ax, ay):
-    """At steady state g·(−sin θ, sin φ cos θ) equals (a_x, a_y) (within 1 %: the roll neglects cos θ)."""
-    res = cue(_log(40.0, ax=ax, ay=ay), DEFAULT_PROFILE, robot, T)
+def test_steady_specific_force_is_reproduced_by_tilt(robot, ax, ay, unit_gain):
+    """At steady state g·(−sin θ, sin φ cos θ) equals (a_x, a_y) scaled by the pitch and roll
+    gains (1, and the defaults' 0.5) (within 1 %: the roll neglects cos θ)."""
+    profile = UNIT if unit_gain else DEFAULT_PROFILE
+    res = cue(_log(40.0, ax=ax, ay=ay), profile, robot, T)
     g = robot.params.gravity
     roll, pitch = res.pose[-1, 1], res.pose[-1, 2]
-    assert -g * math.sin(pitch) == pytest.approx(ax, rel=1e-6, abs=1e-9)
-    assert g * math.sin(roll) * math.cos(pitch) == pytest.approx(ay, rel=0.01, abs=1e-9)
+    assert -g * math.sin(pitch) == pytest.approx(profile.pitch_gain * ax, rel=1e-6, abs=1e-9)
+    assert g * math.sin(roll) * math.cos(pitch) == pytest.approx(profile.roll_gain * ay, rel=0.01, abs=1e-9)
 
 
 def test_soft_saturation_is_smooth_and_inside():
