@@ -4,6 +4,7 @@
 
 import uPlot from "./vendor/uplot/uPlot.esm.js";
 import { initRuns } from "./runs.js";
+import { initPatients } from "./patients.js";
 import { initScripts } from "./scripts.js";
 import { initTwin } from "./twin.js";
 
@@ -1125,4 +1126,5 @@ window.prs3 = { state: S, plots: () => plots, buffers: () => buf, clientId };
 const runsPanel = initRuns({ api, feedback, command, state: S, uPlot, css, REASONS });
 initTwin({ api, feedback, command, state: S, trajectoryRequest, pollStatus, REASONS });
 initScripts({ api, feedback, command, state: S, uPlot, css, REASONS });  // web/scripts.js
+initPatients({ api, feedback, command, state: S, REASONS });  // web/patients.js
 start();

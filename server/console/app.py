@@ -35,6 +35,7 @@ from server.console import models
 from server.console.auth import Lease, OperatorToken, token_matches
 from server.console.config import ConsoleConfig
 from server.console.live_api import LiveService, live_router
+from server.console.patients_api import PatientsService, patients_router
 from server.console.replay import FRAME_INTERVAL, ReplayManager
 from server.console.runs_api import RunsContext, runs_router
 from server.console.scripts_api import ScriptsService, scripts_router
@@ -178,6 +179,7 @@ def create_app(service: LoopService, token: OperatorToken, *, config: ConsoleCon
     twin = TwinService(service, runs)
     scripts = ScriptsService(service, scene=scene)  # motion scripts (server/console/scripts_api.py)
     live = LiveService(service)  # live UDP telemetry cueing (server/console/live_api.py)
+    patients = PatientsService(service)  # patients, visits, teach mode (server/console/patients_api.py)
     stream.add_frames(replay.stream_frame, FRAME_INTERVAL)
     if scene is not None and hasattr(scene, "set_replay"):
         scene.set_replay(replay.scene_pose)
@@ -194,6 +196,7 @@ def create_app(service: LoopService, token: OperatorToken, *, config: ConsoleCon
             await asyncio.to_thread(twin.close)
             scripts.close()
             live.close()
+            patients.close()
             runs.close()
 
     app = FastAPI(title="prs3 operator console", version="1", docs_url=None, redoc_url=None, lifespan=lifespan,
@@ -421,6 +424,7 @@ def create_app(service: LoopService, token: OperatorToken, *, config: ConsoleCon
     app.include_router(twin_router(twin, authorized))
     app.include_router(scripts_router(scripts, authorized, operator))
     app.include_router(live_router(live, operator))
+    app.include_router(patients_router(patients, authorized, operator))
 
     # -- the page and the docs ------------------------------------------------------------------------
     _mount_scene(app, scene, cfg.allowed_origins)
