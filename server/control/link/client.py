@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import logging
 import os
 import signal
 import threading
@@ -53,7 +54,10 @@ from server.errors import (
 )
 from server.model.robot import Robot
 
-__all__ = ["DEAD_AFTER", "DEAD_AFTER_PERIODS", "LoopClient", "ROLES", "Role", "VIEWER_COMMANDS", "running_pid"]
+__all__ = ["DEAD_AFTER", "DEAD_AFTER_PERIODS", "LoopClient", "ROLES", "Role", "STALL_WAIT", "VIEWER_COMMANDS",
+           "running_pid"]
+
+log = logging.getLogger("prs3.link")
 
 _STATES = list(SafetyState)
 
@@ -64,6 +68,12 @@ VIEWER_COMMANDS: tuple[type[commands.Command], ...] = (StatusQuery, EStop)
 DEAD_AFTER = 0.5
 """A loop that has not published for longer than this [s] (or DEAD_AFTER_PERIODS periods) is dead or frozen."""
 DEAD_AFTER_PERIODS = 50
+STALL_WAIT = 1.0
+"""A command to a loop whose process is alive but that has not published for :attr:`LoopClient.dead_after`
+waits up to this much longer [s] for it to publish again before it is refused with
+:class:`LoopDeadError` (a non-real-time loop starved on a busy machine, a VM pause: seen up to
+0.65 s on CI). The e-stop does not wait (its shared word is written first). The robot's safety
+does not hang on it: the loop's supervisor and the card's hardware watchdog act in the loop."""
 
 
 def running_pid(name: str) -> int | None:
@@ -261,6 +271,27 @@ class LoopClient:
         """A loop silent for longer than this is dead or frozen [s]: max(DEAD_AFTER, DEAD_AFTER_PERIODS × T)."""
         return max(DEAD_AFTER, DEAD_AFTER_PERIODS * (self._period or 0.0))
 
+    def _await_alive(self, wait: float) -> None:
+        """:meth:`check_alive`, giving a live but silent loop up to ``wait`` [s] to publish again."""
+        try:
+            self.check_alive()
+            return
+        except LoopDeadError as exc:
+            if not (exc.alive and wait > 0.0):
+                raise
+            first = exc
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline:
+            time.sleep(0.005)
+            if self.state.loop_age() <= self.dead_after:
+                log.warning("control loop %r was silent for %.3g s and publishes again", self.name, first.age)
+                return
+        try:
+            self.check_alive()
+        except LoopDeadError as exc:
+            raise LoopDeadError(f"{exc} (still after waiting {wait:g} s)", age=exc.age, pid=exc.pid,
+                                alive=exc.alive) from None
+
     def process_alive(self) -> bool:
         """Whether the loop's process is still there (it may be frozen: see :meth:`check_alive`)."""
         return self.process.is_alive() if self.process is not None else pid_alive(self.state.owner_pid)
@@ -292,7 +323,7 @@ class LoopClient:
         """
         if not isinstance(command, VIEWER_COMMANDS):
             self._operator(f"send {type(command).__name__}")
-        self.check_alive()
+        self._await_alive(0.0 if isinstance(command, EStop) else STALL_WAIT)
         if command.id < 0:
             command = dataclasses.replace(command, id=self.link.next_id())
         try:
