@@ -51,6 +51,8 @@ class ConsoleConfig:
         retention_bytes: keep at most this many bytes of run files, likewise [bytes] (None: no bound).
         startup_timeout: longest the loop may take to start (kernels compiled the first time) [s].
         park_timeout: at shutdown, longest wait for the platform to park before 0 V [s].
+        test_hooks: start the loop with its test hooks (``LoopOptions.test_hooks``: SetDisturbance on
+            the sim backend; tests only).
     """
 
     host: str = "127.0.0.1"
@@ -71,6 +73,7 @@ class ConsoleConfig:
     park_timeout: float = 30.0
     retention_runs: int | None = None
     retention_bytes: int | None = None
+    test_hooks: bool = False
 
     def __post_init__(self) -> None:
         """Validate every field; a ConfigError names the field, its unit and the bound."""
@@ -90,7 +93,7 @@ class ConsoleConfig:
             check_name(self.loop_name)
         except SharedStateError:
             _fail("loop_name", self.loop_name, "", NAME_RULE)
-        for key in ("realtime", "record"):
+        for key in ("realtime", "record", "test_hooks"):
             if not isinstance(getattr(self, key), bool):
                 _fail(key, getattr(self, key), "", "True or False")
         _number(self, "stream_rate", "Hz", 1.0, 1000.0)

@@ -30,7 +30,34 @@ Mounted by :func:`server.console.app.create_app` (:func:`scripts_router`):
 - ``GET /api/scripts/progress`` (public): the script that runs or ran last: ``state``
   (``idle``, ``running``, ``done``, ``stopped``), ``elapsed_s`` and ``duration_s`` (loop time,
   from the start of the motion), ``fraction``, the present ``segment`` label of
-  ``BuiltScript.segments`` and, once stopped, ``cause``.
+  ``BuiltScript.segments`` and, once stopped, ``cause`` (and ``force_latch``: the force guard's
+  latch message when it stopped the run); ``mode`` (``passive`` or ``active_assisted``), ``phase``
+  and ``assist`` (below); ``visit_state``, ``therapy``, ``visit``, ``visit_error`` (below).
+
+Therapy visits. A run of a script whose kind summarizes runs and that names a patient (an ankle
+script with ``patient = "<id>"``) has ``visit_state`` ``pending`` from its start; once it ends
+(done or stopped, a force-guard stop included), a thread of its own (never the request's, nor
+the watcher's) waits for the console's motion recorder to close the catalogued run(s) that
+began while it ran (outcome no longer ``recording``; one of them with the script's
+``trajectory_key``), reads their samples (``server.runs.reader.read_run``), shifts their time so
+that 0 is the script's start (the loop time the run was accepted at), has the kind summarize
+them (``AnkleKind.summarize``: the therapy log; ``stopped`` = the latch message or the stop's
+cause) and adds the log to the patient's visits (:func:`server.scripts.runner.record_visit`).
+Then ``therapy`` is the log's dict, ``visit`` the patient's visit number and ``visit_state``
+``recorded``; or ``visit_state`` ``failed`` and ``visit_error`` says why (e.g. a console that
+does not record: no samples).
+
+Active-assisted ankle scripts (``parameters.mode = "active_assisted"``; the mapping of the
+segments to one session: :mod:`server.scripts.assisted`): ``phase`` ``trajectory`` (the approach
+and the passive ``hold``/``rest`` segments before the first exercise, a trajectory of the loop,
+force-guarded), then, once the loop is ready at the centre after it, ``assist``
+(``LoopClient.start_assist`` with the range box, rate, force limit and duration of the plan;
+``assist`` is the loop's ``LoopStatus.assist`` dict plus ``offset_deg``, read every 0.1 s), then
+``end`` (the script's end move, if its end is not the centre). The run is ``done`` once the
+session glided back to the centre (and the end move finished), ``stopped`` if it ended
+otherwise (``POST /api/stop``, the force guard, an e-stop). The run's answer carries ``assist``
+(the session's settings in deg, deg/s, N, s); it is checked before motion as its preview shows it
+(the passive plan of its range) and its range box against the workspace.
 
 Stopping is the console's ordinary ``POST /api/stop`` (or the e-stop): a script is one trajectory
 of the loop. A watcher thread per run follows the loop's samples (every 50 ms) and freezes the
@@ -91,6 +118,12 @@ _START_GRACE_S = 0.5
 it stopped [s] (the reply comes before the loop's next publish)."""
 _END_TOLERANCE_PERIODS = 5
 """A motion that leaves the running state within this many periods of its end is done, not stopped."""
+_ASSIST_STATUS_EVERY = 2
+"""An assist session's watcher asks the loop for its status every this many watch intervals (every 0.1 s)."""
+_VISIT_WAIT_S = 60.0
+"""Longest wait for the recorder to close a run's catalogued samples before its therapy visit fails [s]."""
+_VISIT_POLL_S = 0.2
+"""How often the catalog is read while waiting for that [s]."""
 
 
 # -- requests -------------------------------------------------------------------------------------
@@ -146,6 +179,19 @@ class _Run:
     cause: str = ""
     seen_running: bool = False
     cancel: threading.Event = field(default_factory=threading.Event)
+    script: Any = None            # the MotionScript (for the therapy log)
+    built: Any = None             # its BuiltScript
+    plan: Any = None              # an active-assisted run's AssistPlan (None: a passive run)
+    phase: str = ""               # an active-assisted run's: trajectory, assist, end
+    assist: dict[str, Any] | None = None   # the loop's LoopStatus.assist while (and as) it ran
+    assist_t: list[float] = field(default_factory=list)   # loop times the session started and ended [s]
+    end_t: float | None = None    # loop time the run was seen to end [s]
+    ended_unix: float | None = None
+    force_latch: str = ""         # the force guard's latch message if the run stopped on it
+    visit_state: str = ""         # "" (no therapy log), pending, recorded, failed
+    therapy: dict[str, Any] | None = None
+    visit: int | None = None
+    visit_error: str = ""
 
     def segment_at(self, t: float) -> str:
         """The label of the segment at ``t`` [s] ("" if the script named none)."""
@@ -165,12 +211,17 @@ class _Run:
                 "elapsed_s": elapsed, "duration_s": self.duration,
                 "fraction": elapsed / self.duration if self.duration > 0 else 1.0,
                 "segment": self.segment_at(elapsed), "segments": self.segments, "cause": self.cause,
-                "force_limit_n": self.force_limit_n, "started_unix": self.started_unix}
+                "force_limit_n": self.force_limit_n, "started_unix": self.started_unix,
+                "mode": "passive" if self.plan is None else "active_assisted", "phase": self.phase,
+                "assist": self.assist, "force_latch": self.force_latch, "visit_state": self.visit_state,
+                "therapy": self.therapy, "visit": self.visit, "visit_error": self.visit_error}
 
 
 _IDLE: dict[str, Any] = {"script": None, "application": None, "path": None, "state": "idle", "elapsed_s": 0.0,
                          "duration_s": 0.0, "fraction": 0.0, "segment": "", "segments": [], "cause": "",
-                         "force_limit_n": None, "started_unix": None}
+                         "force_limit_n": None, "started_unix": None, "mode": "passive", "phase": "",
+                         "assist": None, "force_latch": "", "visit_state": "", "therapy": None, "visit": None,
+                         "visit_error": ""}
 
 
 class ScriptsService:
@@ -339,11 +390,16 @@ class ScriptsService:
     def run(self, body: ScriptRunRequest) -> dict[str, Any]:
         """``POST /api/scripts/run``: build, check, note in the catalog, have the loop follow it.
 
+        An active-assisted ankle script (``parameters.mode = "active_assisted"``) runs its approach and
+        passive prefix as a trajectory, then one assist session of the loop
+        (:func:`server.scripts.assisted.assist_plan`: the mapping), then its end move.
+
         Raises:
             HTTPException: 422 a limit the motion would break (first time, axis, value, bound) or a
                 force limit the loop cannot guard; 409 the loop refused it.
             ScriptError (422), NotReadyError (503).
         """
+        from server.scripts.assisted import assist_plan, is_active_assisted
         from server.scripts.limits import check_motion
 
         service = self.service
@@ -352,19 +408,32 @@ class ScriptsService:
         if start_from != "reference":
             raise HTTPException(409, "the robot's pose is not known (home it first): a script starts from the "
                                      "present reference pose")
+        plan = None
         with self.load(body) as script:
-            built = self.build(script, start)
-        trajectory = built.trajectory
-        duration = float(trajectory.duration)
+            if is_active_assisted(script):
+                if not callable(getattr(client, "start_assist", None)):
+                    raise HTTPException(422, "parameters.mode: this control loop has no active-assisted exercise "
+                                             "(StartAssist); run the script with mode = \"passive\"")
+                plan = assist_plan(script, service.robot, start, service.period, context=self.context(),
+                                   force_limit_n=body.force_limit_n)
+                built = plan.built
+            else:
+                built = self.build(script, start)
+        trajectory = built.trajectory if plan is None else plan.trajectory
+        duration = float(built.trajectory.duration) if plan is None else plan.duration
         if not duration <= MAX_SCRIPT_S:
             raise HTTPException(422, f"script {script.name!r} lasts {duration:g} s: the console runs at most "
                                      f"{MAX_SCRIPT_S:g} s [s] of motion at once")
-        violations = sorted(check_motion(service.robot, trajectory, service.period), key=lambda v: v.t_s)
+        # an active-assisted script is checked as its preview shows it: the passive plan of its range
+        violations = sorted(check_motion(service.robot, built.trajectory, service.period), key=lambda v: v.t_s)
         if violations:
             first = violations[0]
             raise HTTPException(422, [{"loc": ["body"], "type": "limit", "violation": _plain(first.to_dict()),
                                        "msg": f"script {script.name!r} refused before motion: {first.message}"}])
-        force = body.force_limit_n if body.force_limit_n is not None else _script_force_limit(built.extras or {})
+        if plan is not None:
+            force = plan.force_limit_n
+        else:
+            force = body.force_limit_n if body.force_limit_n is not None else _script_force_limit(built.extras or {})
         guarded = "force_limit_n" in inspect.signature(client.run_trajectory).parameters
         kwargs: dict[str, Any] = {}
         if force is not None:
@@ -373,7 +442,7 @@ class ScriptsService:
             elif body.force_limit_n is not None:
                 raise HTTPException(422, "force_limit_n [N]: this control loop has no force guard; run without "
                                          "force_limit_n or on a loop that has one")
-            else:
+            elif plan is None:
                 log.warning("script %s: the loop has no force guard; its force limit %.4g N is not applied",
                             script.name, force)
                 force = None
@@ -384,54 +453,260 @@ class ScriptsService:
         if old is not None:
             old.cancel.set()
         service._note_motion(description, str(built.key), "script")
-        reply = client.run_trajectory(trajectory, description=f"console script {script.name}"[:96], **kwargs)
+        if trajectory is not None:
+            reply = client.run_trajectory(trajectory, description=f"console script {script.name}"[:96], **kwargs)
+        else:  # active-assisted, already at the centre with no passive prefix: the session at once
+            assert plan is not None
+            reply = self._start_assist(client, plan)
         if isinstance(reply, commands.Reject):
             raise HTTPException(409, reply.reason)
         sample = service.latest_sample()
+        segments = _plain(list(built.segments or [] if plan is None else plan.segments))
         run = _Run(script.name, script.application,
                    "" if body.text is not None or script.path is None else str(script.path),
-                   duration, _plain(list(built.segments or [])), float(sample.t) if sample is not None else 0.0,
-                   float(service.period), force)
+                   duration, segments, float(sample.t) if sample is not None else 0.0,
+                   float(service.period), force, script=script, built=built, plan=plan)
+        if self._visits(script, built):
+            run.visit_state = "pending"
+        if plan is not None:
+            run.phase = "trajectory" if trajectory is not None else "assist"
+            if trajectory is None:
+                run.assist_t.append(run.t0)
         with self._lock:
             self._run = run
-        threading.Thread(target=self._watch, args=(run,), name="prs3-console-script", daemon=True).start()
+        watch = self._watch if plan is None else self._watch_assisted
+        threading.Thread(target=watch, args=(run,), name="prs3-console-script", daemon=True).start()
         service._after(reply)
-        return {"accepted": True, "kind": reply.kind, "message": reply.message, "script": script.name,
-                "application": script.application, "duration_s": duration, "trajectory_key": str(built.key),
-                "description": built.description, "force_limit_n": force, "segments": run.segments}
+        answer = {"accepted": True, "kind": reply.kind, "message": reply.message, "script": script.name,
+                  "application": script.application, "duration_s": duration, "trajectory_key": str(built.key),
+                  "description": built.description, "force_limit_n": force, "segments": run.segments,
+                  "mode": "passive" if plan is None else "active_assisted"}
+        if plan is not None:
+            answer["assist"] = _plain(plan.to_dict())
+        return answer
 
-    def _watch(self, run: _Run) -> None:
-        """Follow the run in the loop's samples until it ends (or another run replaces it)."""
+    def _start_assist(self, client: Any, plan: Any) -> Any:
+        """Start the plan's assist session (``LoopClient.start_assist``)."""
+        return client.start_assist(plan.centre, plan.roll_range_rad, plan.pitch_range_rad,
+                                   max_rate_radps=plan.max_rate_radps, force_limit_n=plan.force_limit_n,
+                                   duration_s=plan.duration_s)
+
+    def _follow(self, run: _Run, t0: float, duration: float, offset: float, *, until_ready: bool = False) -> str:
+        """Follow one trajectory of ``run`` that the loop took at loop time ``t0`` [s] and that lasts
+        ``duration`` [s] (``offset`` [s]: its start on the run's time) in the loop's samples: ``"done"``
+        (it reached its end; with ``until_ready`` only once the loop is ready after it), ``"stopped"``
+        (``run.cause`` says why) or ``"cancelled"`` (another run replaced it, the console closes)."""
         service = self.service
         tolerance = _END_TOLERANCE_PERIODS * run.period + 1e-9
+        seen = False
         while not run.cancel.wait(_WATCH_INTERVAL):
             sample = service.latest_sample()
             if sample is None:
                 if service.phase in ("failed", "stopping"):
-                    run.state, run.cause = "stopped", service.error or "the console is stopping"
-                    return
+                    run.cause = service.error or "the console is stopping"
+                    return "stopped"
                 continue
-            run.elapsed = float(sample.t) - run.t0
-            running = sample.state == SafetyState.RUNNING
-            if running:
-                run.seen_running = True
-                if run.elapsed >= run.duration:
-                    run.state = "done"
-                    return
+            elapsed = float(sample.t) - t0
+            run.elapsed, run.end_t = offset + elapsed, float(sample.t)
+            if sample.state == SafetyState.RUNNING:
+                seen = run.seen_running = True
+                if elapsed >= duration and not until_ready:
+                    return "done"
                 continue
-            if not run.seen_running and run.elapsed < _START_GRACE_S:
+            if not seen and elapsed < _START_GRACE_S:
                 continue
-            if run.elapsed >= run.duration - tolerance:
-                run.elapsed, run.state = run.duration, "done"
-            else:
-                service._refresh_status()  # the cause now, not the last poll's
-                status = service.loop_status()
-                cause = status.cause if status is not None else ""
-                run.state = "stopped"
-                run.cause = f"{sample.state.value}{f': {cause}' if cause else ''}"
-            return
-        if run.state == "running":  # replaced by a newer run before it ended
+            if elapsed >= duration - tolerance and (not until_ready or sample.state == SafetyState.READY):
+                run.elapsed = offset + duration
+                return "done"
+            self._stopped(run, sample.state.value)
+            return "stopped"
+        return "cancelled"
+
+    def _stopped(self, run: _Run, state: str) -> None:
+        """Note why ``run`` stopped (the loop's cause now; the force guard's latch message if it latched)."""
+        service = self.service
+        service._refresh_status()  # the cause now, not the last poll's
+        status = service.loop_status()
+        cause = status.cause if status is not None else ""
+        run.force_latch = str(getattr(status, "force_latch", "") or "")
+        run.cause = f"{state}{f': {cause}' if cause else ''}"
+
+    def _watch(self, run: _Run) -> None:
+        """Follow the run in the loop's samples until it ends (or another run replaces it)."""
+        outcome = self._follow(run, run.t0, run.duration, 0.0)
+        if outcome == "done":
+            run.elapsed, run.state = run.duration, "done"
+        elif outcome == "stopped":
+            run.state = "stopped"
+        else:  # replaced by a newer run before it ended
             run.state, run.cause = "stopped", "another script was started"
+        self._ended(run)
+
+    def _watch_assisted(self, run: _Run) -> None:
+        """An active-assisted run: its trajectory (approach and passive prefix) until the loop is ready at the
+        centre, then the assist session until it is done (glided back to the centre), then the end move."""
+        plan = run.plan
+        service = self.service
+        try:
+            if run.phase == "trajectory":
+                outcome = self._follow(run, run.t0, plan.trajectory_s, 0.0, until_ready=True)
+                if outcome != "done":
+                    return self._halt(run, outcome)
+                client = service._ready()
+                reply = self._start_assist(client, plan)
+                if isinstance(reply, commands.Reject):
+                    run.state, run.cause = "stopped", f"the assist session was refused: {reply.reason}"
+                    return None
+                service._after(reply)
+                sample = service.latest_sample()
+                run.assist_t.append(float(sample.t) if sample is not None else run.end_t or run.t0)
+                run.phase = "assist"
+            outcome = self._follow_assist(run)
+            sample = service.latest_sample()
+            run.assist_t.append(float(sample.t) if sample is not None else run.end_t or run.t0)
+            if outcome != "done":
+                return self._halt(run, outcome)
+            if plan.end is not None:
+                run.phase = "end"
+                reply = service._ready().run_trajectory(plan.end, description=f"console script {run.name} end"[:96])
+                if isinstance(reply, commands.Reject):
+                    run.state, run.cause = "stopped", f"the end move was refused: {reply.reason}"
+                    return None
+                sample = service.latest_sample()
+                t0 = float(sample.t) if sample is not None else run.t0
+                outcome = self._follow(run, t0, plan.end_s, plan.trajectory_s + plan.duration_s)
+                if outcome != "done":
+                    return self._halt(run, outcome)
+            run.elapsed, run.state = run.duration, "done"
+            return None
+        except Exception as exc:  # the watcher must always end the run
+            log.error("script %s: following the active-assisted run failed: %s", run.name, exc)
+            run.state, run.cause = "stopped", f"{type(exc).__name__}: {exc}"
+            return None
+        finally:
+            self._ended(run)
+
+    def _halt(self, run: _Run, outcome: str) -> None:
+        run.state = "stopped"
+        if outcome == "cancelled":
+            run.cause = "another script was started"
+
+    def _follow_assist(self, run: _Run) -> str:
+        """Follow the loop's assist session (``LoopStatus.assist``): ``"done"`` once it glided back to the
+        centre, ``"stopped"`` if it ended otherwise (a stop, the force guard, an e-stop), ``"cancelled"``."""
+        service = self.service
+        plan = run.plan
+        polls = 0
+        while not run.cancel.wait(_WATCH_INTERVAL):
+            polls += 1
+            if polls % _ASSIST_STATUS_EVERY == 0:
+                service._refresh_status()
+            status = service.loop_status()
+            assist = getattr(status, "assist", None)
+            sample = service.latest_sample()
+            if sample is not None:
+                run.end_t = float(sample.t)
+            if assist is not None:
+                shown = _plain(assist.to_dict())
+                shown["offset_deg"] = [math.degrees(v) for v in assist.offset_rad]
+                run.assist = shown
+                run.elapsed = plan.trajectory_s + min(float(assist.elapsed_s), plan.duration_s)
+                if assist.phase == "done":
+                    return "done"
+                if assist.phase == "ended":
+                    self._stopped(run, sample.state.value if sample is not None else "ready")
+                    if assist.reason and not run.force_latch:
+                        run.cause = f"{run.cause}; assist: {assist.reason}"
+                    return "stopped"
+            if sample is not None and sample.state in (SafetyState.ESTOP, SafetyState.FAULT):
+                self._stopped(run, sample.state.value)
+                return "stopped"
+            if service.phase in ("failed", "stopping"):
+                run.cause = service.error or "the console is stopping"
+                return "stopped"
+        return "cancelled"
+
+    # -- therapy visits ------------------------------------------------------------------------------
+    @staticmethod
+    def _visits(script: Any, built: Any) -> bool:
+        """Whether a run of ``script`` adds a therapy visit: its kind summarizes runs and it names a patient
+        (an ankle script with ``patient``)."""
+        from server.scripts import script_kinds
+
+        return (_patient_of(built.extras or {}) is not None
+                and callable(getattr(script_kinds().get(script.application), "summarize", None)))
+
+    def _ended(self, run: _Run) -> None:
+        """After a run ends: its therapy log and the patient's visit on a thread of their own, if it adds one
+        (``visit_state`` is ``pending`` from the run's start until the visit is recorded or failed)."""
+        run.ended_unix = time.time()
+        if run.visit_state == "pending":
+            threading.Thread(target=self._visit, args=(run,), name="prs3-console-visit", daemon=True).start()
+
+    def _visit(self, run: _Run) -> None:
+        """The run's samples from the catalog, the kind's therapy log, the patient's visit
+        (:func:`server.scripts.runner.record_visit`); failures go to ``visit_error``."""
+        from server.scripts import script_kinds
+        from server.scripts.runner import record_visit
+
+        try:
+            records = self._run_records(run)
+            records["t"] = records["t"] - run.t0   # 0 at the script's start
+            built = run.built
+            if run.plan is not None:
+                a0 = (run.assist_t[0] if run.assist_t else run.end_t or run.t0) - run.t0
+                a1 = (run.assist_t[1] if len(run.assist_t) > 1 else run.end_t or run.t0) - run.t0
+                built = run.plan.therapy_built(a0, a1)
+            summarize = getattr(script_kinds()[run.application], "summarize")  # noqa: B009 (not in ScriptKind)
+            kwargs: dict[str, Any] = {}
+            if run.state == "stopped" and "stopped" in inspect.signature(summarize).parameters:
+                kwargs["stopped"] = run.force_latch or run.cause
+            context = self.context()
+            extras = {**built.extras, **summarize(run.script, built, records, self.service.robot, context=context,
+                                                  **kwargs)}
+            therapy: Any = extras.get("therapy_log")
+            run.therapy = _plain(therapy.to_dict() if callable(getattr(therapy, "to_dict", None)) else therapy)
+            visit = record_visit(extras, context)
+            run.visit = visit.visit if visit is not None else None
+            run.visit_state = "recorded"
+        except Exception as exc:  # the run happened; say why its visit is missing
+            log.warning("script %s: no therapy visit recorded: %s", run.name, exc)
+            run.visit_error = f"{type(exc).__name__}: {exc}"
+            run.visit_state = "failed"
+
+    def _run_records(self, run: _Run) -> np.ndarray:
+        """The samples of ``run`` (its loop time from the start to the end), from the runs the console's
+        motion recorder catalogued over that time, once they are closed (outcome no longer ``recording``).
+
+        Raises:
+            ConfigError: the console does not record; no closed run of the script within
+                :data:`_VISIT_WAIT_S`.
+        """
+        from server.runs.reader import read_run
+
+        service = self.service
+        if not service.config.record:
+            raise ConfigError("the console does not record its motions (ConsoleConfig.record = False): no samples "
+                              "for the therapy log")
+        key = str(run.built.key)
+        end_t = run.end_t if run.end_t is not None else run.t0 + run.duration
+        deadline = time.monotonic() + _VISIT_WAIT_S
+        while True:
+            catalog = service.catalog_db
+            entries = [e for e in catalog.query(since=run.started_unix - 60.0, limit=50)
+                       if _starts_within(e, run, end_t)]
+            if any(e.trajectory_key == key for e in entries) and all(e.outcome != "recording" for e in entries):
+                break
+            if time.monotonic() > deadline:
+                raise ConfigError(f"no closed run of script {run.name!r} (trajectory_key {key}) in the catalog "
+                                  f"{_VISIT_WAIT_S:g} s [s] after it ended")
+            time.sleep(_VISIT_POLL_S)
+        parts = [read_run(e.path).records for e in sorted(entries, key=lambda e: e.started_unix)]
+        records = np.concatenate(parts) if len(parts) > 1 else parts[0].copy()
+        records = records[np.argsort(records["t"], kind="stable")]
+        t = records["t"]
+        keep = np.concatenate([[True], np.diff(t) > 0.0]) & (t <= end_t + 1e-9)
+        return records[keep]
 
     def progress(self) -> dict[str, Any]:
         """``GET /api/scripts/progress``: the script that runs or ran last (``state`` idle if none yet)."""
@@ -477,6 +752,25 @@ def _script_force_limit(extras: dict[str, Any]) -> float | None:
         if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0:
             return float(value)
     return None
+
+
+def _patient_of(extras: dict[str, Any]) -> str | None:
+    """The patient id a built script's extras name (``patient_id``, its ``patient`` or ``parameters.patient``)."""
+    for value in (extras.get("patient_id"), getattr(extras.get("patient"), "id", None),
+                  getattr(extras.get("parameters"), "patient", None)):
+        if isinstance(value, str) and value:
+            return value
+    return None
+
+
+def _starts_within(entry: Any, run: _Run, end_t: float) -> bool:
+    """Whether a catalogued run began while ``run`` ran: its first sample's loop time (else its wall-clock
+    start) from a little before the run's start (the recorder's pre-roll) to the run's end."""
+    start = getattr(entry, "trajectory_start_t", None)
+    if isinstance(start, (int, float)) and math.isfinite(start):
+        return run.t0 - 2.0 <= float(start) <= end_t
+    stop = run.ended_unix if run.ended_unix is not None else time.time()
+    return run.started_unix - 2.0 <= float(entry.started_unix) <= stop
 
 
 def _plain(value: Any) -> Any:

@@ -192,7 +192,8 @@ class LoopService:
 
     def _options(self) -> LoopOptions:
         c = self.config
-        return LoopOptions(name=c.loop_name, robot_file=self.robot_file, model_file=c.model_file, realtime=c.realtime)
+        return LoopOptions(name=c.loop_name, robot_file=self.robot_file, model_file=c.model_file, realtime=c.realtime,
+                           test_hooks=c.test_hooks)
 
     def _start_loop(self) -> None:
         self._set_progress("loop", 0, 0, "starting the control loop process (the first start compiles kernels)")

@@ -139,14 +139,17 @@ class AnkleKind:
                             "force_limit_n": force})
 
     def summarize(self, script: MotionScript, built: BuiltScript, records: Any, robot: Robot, *,
-                  context: ScriptContext) -> dict[str, Any]:
+                  context: ScriptContext, stopped: str = "") -> dict[str, Any]:
         """The run's therapy log (:func:`server.scripts.patients.therapy_log`) and the patient's id (None: no
         patient); :func:`server.scripts.runner.run_script` adds the log to that patient's visits
-        (:func:`server.scripts.runner.record_visit`)."""
+        (:func:`server.scripts.runner.record_visit`), and so does the console for its runs on the loop.
+
+        ``records["t"]`` is the run's time [s] (0 at the start of the approach); ``stopped`` says why
+        the run ended early ("" if it completed; e.g. the force guard's latch message)."""
         from server.scripts.patients import therapy_log
 
         log = therapy_log(records, built.extras["spans"], built.extras["parameters"], exercise=script.name,
-                          t0_s=float(built.extras.get("approach_s", 0.0)), robot=robot)
+                          t0_s=float(built.extras.get("approach_s", 0.0)), robot=robot, stopped=stopped)
         return {"therapy_log": log, "patient_id": built.extras["parameters"].patient}
 
 

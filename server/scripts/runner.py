@@ -243,15 +243,19 @@ def run_script(script: MotionScript, robot: Robot, *, controller: str | None = N
     Raises:
         TrajectoryError: the motion leaves the workspace or a slider limit, refused before
             motion (the first violation's time, axis, value and bound named).
-        ConfigError: a run longer than ``seconds_max``; ScriptError: the kind refuses the script.
+        ConfigError: a run longer than ``seconds_max``; ScriptError: the kind refuses the script, or
+            an active-assisted ankle script (``parameters.mode``: it runs on the loop, from the console).
         ControllerError, InvalidGain: an unknown law or a bad gain.
     """
     from server.control.link.options import LoopOptions
     from server.control.registry import create_controller
     from server.control.runtime.runner import run_closed_loop
     from server.experiments.output import log_records
+    from server.scripts.assisted import is_active_assisted, offline_refusal
     from server.twin.job import plant_hardware
 
+    if is_active_assisted(script):  # the session needs the loop's force estimate (server.scripts.assisted)
+        raise offline_refusal(script)
     t_wall = time.perf_counter()
     started = time.time()
     T = robot.params.control.period if period is None else float(period)

@@ -48,7 +48,7 @@ def console(tmp_path_factory: pytest.TempPathFactory) -> Any:
     (base / "data" / "scripts" / "my_hold.toml").write_text(USER_SCRIPT, encoding="utf-8")
     config = ConsoleConfig(port=0, loop_name=f"t_scripts_{uuid4().hex[:6]}", realtime=False,
                            token_file=str(base / "token"), data_dir=str(base / "data"), lease_timeout=30.0,
-                           park_timeout=3.0)
+                           park_timeout=3.0, test_hooks=True)
     runtime = ConsoleRuntime(config, scene=False)
     try:
         runtime.wait_ready(180)
@@ -352,4 +352,172 @@ def test_live_telemetry_cues_braking_then_fades_and_parks_when_it_stops(console:
     halt = call(console, "POST", "/api/estop", {"reason": "test: the park is a slow move (~30 s), cut short"})
     assert halt[0] == 200, halt
     wait_state(console, "estop")
+    to_ready(console)
+
+
+# -- ankle scripts: therapy visits and the active-assisted session -------------------------------
+def _patient(console: ConsoleRuntime, patient_id: str, foot: str, **limits: float) -> Any:
+    """A patient stored in the console's data directory (no visits yet)."""
+    from server.scripts.ankle import RangeOfMotion
+    from server.scripts.patients import PatientProfile, PatientStore
+
+    store = PatientStore(console.service.config.data_path)
+    rom = RangeOfMotion(dorsi_deg=10.0, plantar_deg=10.0, inversion_deg=6.0, eversion_deg=6.0)
+    store.save(PatientProfile(patient_id, patient_id, foot, rom, **limits),  # type: ignore[arg-type]
+               robot=console.service.robot)
+    return store
+
+
+def _until_visit(console: ConsoleRuntime, timeout: float = 60.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout
+    while (p := progress(console))["state"] == "running" or p["visit_state"] == "pending":
+        assert time.monotonic() < deadline, p
+        time.sleep(0.1)
+    return p
+
+
+def test_an_ankle_script_naming_a_patient_adds_one_visit(console: ConsoleRuntime) -> None:
+    """A passive dorsi/plantarflexion script (±5°, held 0.3 s at each end, two repetitions) run to done from
+    the console: the progress shows its therapy log and visit 1, and the patient has exactly that one
+    visit, with both repetitions and the range reached from the measured pose (5° each way, within the
+    tracking error)."""
+    patient = f"pv{uuid4().hex[:6]}"
+    store = _patient(console, patient, "right", max_speed_dps=30.0, force_threshold_n=120.0)
+    text = f"""name = "console visit"
+application = "ankle"
+
+[parameters]
+foot = "right"
+patient = "{patient}"
+
+[[segments]]
+type = "dorsi_plantar"
+dorsi_deg = 5.0
+plantar_deg = 5.0
+speed_dps = 20.0
+hold_s = 0.3
+repetitions = 2
+"""
+    to_ready(console)
+    code, body = call(console, "POST", "/api/scripts/run", {"text": text, "filename": "visit.toml"})
+    assert code == 200 and body["mode"] == "passive" and body["force_limit_n"] == 120.0, body
+    p = _until_visit(console)
+    assert p["state"] == "done" and p["visit_state"] == "recorded", p
+    assert p["visit"] == 1 and p["visit_error"] == ""
+    visits = store.visits(patient)
+    assert len(visits) == 1
+    log = visits[0]
+    assert log.exercise == "console visit" and log.repetitions_done == log.repetitions_planned == 2
+    for direction in ("dorsiflexion", "plantarflexion"):  # the measured pose: ~0.7 deg short of the reference
+        assert 4.0 < log.range_reached_deg[direction] < 5.3, log  # (the default law against static friction)
+    assert log.range_reached_deg["inversion"] < 0.5 and log.stopped == ""
+    assert p["therapy"]["repetitions_done"] == 2 and p["therapy"]["range_reached_deg"] == pytest.approx(
+        log.range_reached_deg)
+    assert 4.5 < log.duration_s < 5.5  # two repetitions: 2 x ((5 + 10 + 5) deg x 15/8 / 20 deg/s + 2 x 0.3 s) = 4.95 s
+
+
+def test_an_active_assisted_script_runs_one_assist_session(console: ConsoleRuntime) -> None:
+    """mode = "active_assisted" (dorsi 6°, plantar 8°): the console runs the approach, then the loop's assist
+    session about the neutral pose with the range converted by the signs (pitch −6°..+8°, roll locked) and
+    the patient's rate and threshold; a pitch push (a plantarflexion moment, the SetDisturbance hook) moves
+    it to the plantar bound; the session ends after the block's planned time, glides back, and the visit's
+    range reached is the plantar bound. Offline, the script is refused."""
+    import numpy as np
+
+    from server.errors import ScriptError
+    from server.scripts import load_script, run_script
+
+    patient = f"pa{uuid4().hex[:6]}"
+    store = _patient(console, patient, "right", max_speed_dps=30.0, force_threshold_n=150.0)
+    text = f"""name = "console assisted"
+application = "ankle"
+
+[parameters]
+foot = "right"
+patient = "{patient}"
+mode = "active_assisted"
+
+[[segments]]
+type = "dorsi_plantar"
+dorsi_deg = 6.0
+plantar_deg = 8.0
+speed_dps = 20.0
+repetitions = 2
+"""
+    with pytest.raises(ScriptError, match="active-assisted exercises run on the loop: use the console"):
+        run_script(load_script("assisted.toml", text=text), console.service.robot)
+    to_ready(console)
+    code, body = call(console, "POST", "/api/scripts/run", {"text": text, "filename": "assisted.toml"})
+    assert code == 200 and body["mode"] == "active_assisted", body
+    a = body["assist"]
+    assert a["pitch_range_deg"] == pytest.approx([-6.0, 8.0]) and a["roll_range_deg"] == pytest.approx([0.0, 0.0])
+    assert a["max_rate_radps"] == pytest.approx(math.radians(20.0)) and a["force_limit_n"] == 150.0
+    session = 2 * (6.0 + 14.0 + 8.0) * 15.0 / 8.0 / 20.0   # the block's planned time [s]: 5.25
+    assert a["duration_s"] == pytest.approx(session)
+    client = console.service.client
+    deadline = time.monotonic() + 30.0
+    while not ((p := progress(console))["phase"] == "assist" and (p["assist"] or {}).get("phase") == "admitting"):
+        assert p["state"] == "running" and time.monotonic() < deadline, p
+        time.sleep(0.05)
+    assert p["segment"].endswith("active-assisted")
+    try:
+        assert client.set_disturbance((-60.0, 30.0, 30.0)).accepted   # front down: a plantarflexion moment
+        deadline = time.monotonic() + 10.0
+        while (p := progress(console))["assist"]["at_bound"] != "pitch high":
+            assert p["state"] == "running" and time.monotonic() < deadline, p
+            time.sleep(0.05)
+        assert p["assist"]["offset_deg"][1] == pytest.approx(8.0, abs=1e-6) and p["assist"]["offset_deg"][0] == 0.0
+    finally:
+        client.set_disturbance((0.0, 0.0, 0.0))
+    p = _until_visit(console)
+    assert p["state"] == "done" and p["assist"]["phase"] == "done" and "duration_s" in p["assist"]["reason"], p
+    assert p["assist"]["elapsed_s"] >= session and p["visit_state"] == "recorded" and p["visit"] == 1, p
+    np.testing.assert_allclose(console.service.latest_sample().pose_ref[1:], 0.0, atol=1e-9)   # back at the centre
+    (log,) = store.visits(patient)
+    assert log.range_reached_deg["plantarflexion"] == pytest.approx(8.0, abs=1.5), log
+    assert log.range_reached_deg["dorsiflexion"] < 1.0 and log.segments[0]["type"] == "active_assisted"
+    assert log.peak_force_n > 30.0   # the push, estimated
+
+
+def test_a_force_guard_stop_is_a_visit_with_its_cause(console: ConsoleRuntime) -> None:
+    """A push above the patient's threshold during an ankle script: the loop's guard stops and latches, the
+    progress says stopped with the latch message, and the visit is still added, its log ``stopped`` naming
+    the force limit (the repetition it did not finish not counted)."""
+    from tests.integration.test_console_api import reset
+
+    patient = f"pf{uuid4().hex[:6]}"
+    store = _patient(console, patient, "right", max_speed_dps=30.0, force_threshold_n=60.0)
+    text = f"""name = "console latch"
+application = "ankle"
+
+[parameters]
+foot = "right"
+patient = "{patient}"
+
+[[segments]]
+type = "hold"
+position = "plantarflexion"
+angle_deg = 4.0
+hold_s = 4.0
+"""
+    to_ready(console)
+    client = console.service.client
+    code, body = call(console, "POST", "/api/scripts/run", {"text": text, "filename": "latch.toml"})
+    assert code == 200 and body["force_limit_n"] == 60.0, body
+    try:
+        deadline = time.monotonic() + 20.0
+        while progress(console)["elapsed_s"] < 1.0:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        assert client.set_disturbance((-120.0, 60.0, 60.0)).accepted
+        p = _until_visit(console)
+    finally:
+        client.set_disturbance((0.0, 0.0, 0.0))
+    assert p["state"] == "stopped" and p["force_latch"].startswith("force limit"), p
+    assert "> 60 N" in p["force_latch"] and p["force_latch"] in p["cause"]
+    assert p["visit_state"] == "recorded" and p["visit"] == 1, p
+    (log,) = store.visits(patient)
+    assert log.stopped == p["force_latch"] and log.repetitions_done == 0 and log.repetitions_planned == 1
+    assert log.peak_force_n > 60.0
+    reset(console)
     to_ready(console)
