@@ -265,8 +265,25 @@ function renderProgress() {
   $("script-bar").style.width = `${Math.min(100, Math.max(0, p.fraction * 100)).toFixed(1)}%`;
   const seg = p.segment ? ` · ${p.segment}` : "";
   const words = { running: "running", done: "done", stopped: "stopped" }[p.state] || p.state;
+  let extra = "";
+  if (p.mode === "active_assisted" && p.phase) {
+    extra += ` · ${p.phase}`;
+    const a = p.assist;
+    if (p.phase === "assist" && a && a.offset_deg) {
+      extra += ` (patient leads: roll ${fixed(a.offset_deg[0], 1)}°, pitch ${fixed(a.offset_deg[1], 1)}°` +
+        (a.at_bound ? `, at ${a.at_bound}` : "") + ")";
+    }
+  }
+  if (p.force_latch) extra += ` · ${p.force_latch}`;
+  if (p.visit != null && p.therapy) {
+    const r = p.therapy.range_reached_deg || {};
+    const ranges = Object.entries(r).map(([k, v]) => `${k} ${fixed(v, 1)}°`).join(", ");
+    extra += ` · visit ${p.visit}: ${p.therapy.repetitions_done}/${p.therapy.repetitions_planned} repetitions` +
+      (ranges ? `, ${ranges}` : "") + `, peak force ${fixed(p.therapy.peak_force_n, 0)} N`;
+  } else if (p.visit_error) extra += ` · no visit recorded: ${p.visit_error}`;
+  else if (p.visit_state === "pending" && p.state !== "running") extra += " · recording the visit…";
   status.textContent = `${p.script}: ${words} · ${fixed(p.elapsed_s, 1)} / ${fixed(p.duration_s, 1)} s${seg}` +
-    (p.state === "stopped" && p.cause ? ` (${p.cause})` : "");
+    (p.state === "stopped" && p.cause ? ` (${p.cause})` : "") + extra;
   if (plot) plot.redraw(false, false);
 }
 
@@ -275,7 +292,7 @@ async function pollProgress() {
   const r = await ctx.api("GET", "/api/scripts/progress");
   SC.polls++;
   if (r.ok) { SC.progress = r.data; renderProgress(); }
-  const running = r.ok && r.data.state === "running";
+  const running = r.ok && (r.data.state === "running" || r.data.visit_state === "pending");
   pollTimer = setTimeout(pollProgress, running ? RUN_POLL_MS : IDLE_POLL_MS);
 }
 

@@ -20,6 +20,8 @@ BENCHMARKS: dict[str, str] = {
     "kinematics": "warm FK, single IK, batched IK throughput",
     "loop": "control process jitter, overruns, compute and memory; bare timer loop alongside",
     "sim": "virtual robot x real time at 1 kHz, dynamics per-call costs, MuJoCo alongside",
+    "scripts": "one loop period per motion-script reference (planned, streamed, force-guarded, assist), in turns; "
+               "the observer's and the live washout's calls",
     "supervision": "per-cycle plumbing: hardware interface, supervisor, workspace check, jog, shared state, commands",
     "twin": "digital twin speed with 1 and all workers, sweep runs per minute, the loop idle and beside sweeps",
 }
@@ -38,7 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="loop: let the bare timer loop and the two loop phases take turns in this many rounds; "
                         "abuse: run every pattern this many times, order rotating; "
                         "console: let turns with 0 and with --viewers viewers alternate in this many rounds; "
-                        "twin: rounds of the twin figures and of the loop's idle and sweep turns")
+                        "twin: rounds of the twin figures and of the loop's idle and sweep turns; "
+                        "scripts: rounds in which the five references take turns")
     p.add_argument("--viewers", type=int, default=None,
                    help="console: WebSocket clients of the stream in a loaded turn, besides the browser (default 10)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -79,8 +82,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.name == "console":
         options["robot_file"] = args.robot
     if args.rounds is not None:
-        if args.name not in ("abuse", "console", "loop", "twin"):
-            print(f"prs3 bench: --rounds applies to the abuse, console, loop and twin benchmarks, not {args.name!r}",
+        if args.name not in ("abuse", "console", "loop", "scripts", "twin"):
+            print(f"prs3 bench: --rounds applies to the abuse, console, loop, scripts and twin benchmarks, "
+                  f"not {args.name!r}",
                   file=sys.stderr)
             return 2
         if not 1 <= args.rounds <= 100:

@@ -38,6 +38,22 @@ def test_control_benchmark_times_every_law(robot):
     assert "paden-panja" in text and "target" in text
 
 
+def test_scripts_benchmark_times_a_period_of_each_reference_in_turns(robot):
+    """bench scripts: a whole loop period for each motion-script reference, every round, and the
+    observer's and the live washout's calls; the streamed and guarded periods do more than the
+    hold (their sources run), so they cannot all be one number."""
+    from server.bench import scripts
+
+    r = scripts.run(robot, rounds=2, periods=300, calls=500)
+    assert set(r["periods"]) == set(scripts.CONDITIONS)
+    for c, st in r["periods"].items():
+        assert st["n"] == 2 * r["periods_per_turn"] and 0 < st["median_us"] <= st["p99_us"], c
+        assert len(r["round_medians_us"][c]) == 2
+    assert set(r["calls"]) == {"MomentumObserver.update", "ClassicalWashout.step (live cue)"}
+    text = scripts.report(r)
+    assert all(c in text for c in scripts.CONDITIONS) and "vs the hold" in text
+
+
 def test_supervision_benchmark_times_each_per_cycle_call(robot):
     """bench supervision times the interface, supervisor, workspace check, jog, shm and command drain."""
     from server.bench import supervision
