@@ -203,19 +203,6 @@ def _progress(built: BuiltScript, joint: JointTrajectory, on_progress: ProgressC
     return step
 
 
-def _violations(log: Any) -> list[dict[str, Any]]:
-    seen: set[str] = set()
-    out = []
-    for v in log.violations:
-        lim = v.violation
-        if lim.limit in seen:
-            continue
-        seen.add(lim.limit)
-        out.append({"t_s": float(v.t), "limit": lim.limit, "axis": int(lim.axis), "value": float(lim.value),
-                    "unit": lim.unit, "bound": float(lim.bound), "message": v.message})
-    return out
-
-
 def run_script(script: MotionScript, robot: Robot, *, controller: str | None = None,
                on_progress: ProgressCallback | None = None, catalog: Any = None,
                gains: Mapping[str, Any] | None = None, start_pose: npt.ArrayLike | None = None,
@@ -252,7 +239,7 @@ def run_script(script: MotionScript, robot: Robot, *, controller: str | None = N
     from server.control.runtime.runner import run_closed_loop
     from server.experiments.output import log_records
     from server.scripts.assisted import is_active_assisted, offline_refusal
-    from server.twin.job import plant_hardware
+    from server.twin.job import plant_hardware, violation_rows
 
     if is_active_assisted(script):  # the session needs the loop's force estimate (server.scripts.assisted)
         raise offline_refusal(script)
@@ -297,7 +284,7 @@ def run_script(script: MotionScript, robot: Robot, *, controller: str | None = N
                 extras["visit"] = visit
     wall = time.perf_counter() - t_wall
     result = ScriptRunResult(script.name, script.application, built.description, law.name, law_gains, figures, table,
-                             _violations(log), len(joint) * T, len(joint), T, wall, built.segments, extras, records,
+                             violation_rows(log), len(joint) * T, len(joint), T, wall, built.segments, extras, records,
                              key=built.key)
     if catalog is not None:
         result = _save(catalog, result, script, robot_file, started)

@@ -44,7 +44,7 @@ from server.model.robot import Robot
 from server.runs.metrics import ErrorFigures, error_figures
 
 __all__ = ["MAX_TWIN_SECONDS", "Mismatch", "PAYLOAD_HEIGHT", "PAYLOAD_RADIUS", "TwinJob", "TwinResult",
-           "plant_hardware", "plant_params", "run_twin"]
+           "plant_hardware", "plant_params", "run_twin", "violation_rows"]
 
 Array = npt.NDArray[np.float64]
 
@@ -404,7 +404,9 @@ class _Reference:
         return JointReference(self.p[k], self.v[k], self.a[k])
 
 
-def _violations(log: Any) -> list[dict[str, Any]]:
+def violation_rows(log: Any) -> list[dict[str, Any]]:
+    """The first violation of each limit in a closed-loop run's log (``on_violation="record"``):
+    ``t_s`` [s], ``limit``, ``axis``, ``value``, ``unit``, ``bound``, ``message``."""
     seen: set[str] = set()
     out = []
     for v in log.violations:
@@ -444,6 +446,6 @@ def run_twin(job: TwinJob) -> TwinResult:
     wall = time.perf_counter() - t0
     sim = len(job) * job.period
     return TwinResult(job.label, law.name, gains, figures, float(figures.peak_volts),
-                      float(figures.saturated_s), _violations(log), wall, sim, sim / wall if wall > 0 else math.inf,
+                      float(figures.saturated_s), violation_rows(log), wall, sim, sim / wall if wall > 0 else math.inf,
                       records if job.keep_records else records[:0], len(job), job.trajectory, job.trajectory_key,
                       job.mismatch, job.period)

@@ -20,9 +20,8 @@ from server.control.link.options import LoopOptions
 from server.control.runtime.loop import ControlLoop
 from server.control.safety.supervisor import SafetyState
 from server.control.trajectories.sources import SliderGoal
-from server.io.homing import parked_sliders
-from server.io.sim import SimHardware
 from server.model import load_robot
+from tests._loops import ready_loop as _ready_loop
 
 ROBOT = load_robot()
 HOME = tuple(ROBOT.home.sliders)
@@ -38,16 +37,7 @@ def pitch_push(newtons: float) -> tuple[float, float, float]:
 
 
 def ready_loop() -> ControlLoop:
-    hw = SimHardware(ROBOT.params, seed=3, start=parked_sliders(ROBOT.params))
-    loop = ControlLoop(ROBOT, hw, LoopOptions(heartbeat_timeout=math.inf, test_hooks=True))
-    loop.start()
-    loop.run_for(30)
-    for c in (commands.Home(method="known_pose", confirmed=True), commands.Enable(),
-              commands.RunTrajectory(trajectory=SliderGoal(HOME, 0.5, 0.1, 0.5))):
-        assert loop.submit(c).accepted
-    loop.run_for(3000)
-    assert loop.supervisor.state is SafetyState.READY
-    return loop
+    return _ready_loop(ROBOT, test_hooks=True)
 
 
 def assist(loop: ControlLoop, **over) -> commands.Reply:

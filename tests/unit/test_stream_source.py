@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from server.control.link import commands
-from server.control.link.options import LoopOptions
 from server.control.runtime.loop import ControlLoop
 from server.control.safety.supervisor import SafetyState
 from server.control.trajectories import Hold
@@ -18,9 +17,8 @@ from server.control.trajectories.jog import pose_code_function
 from server.control.trajectories.sources import SliderGoal
 from server.control.trajectories.stream import SmoothStop, StreamSettings, StreamSource, slider_limits
 from server.errors import CommandError, Prs3Error
-from server.io.homing import parked_sliders
-from server.io.sim import SimHardware
 from server.model import load_robot
+from tests._loops import ready_loop as _ready_loop
 
 ROBOT = load_robot()
 HOME = tuple(ROBOT.home.sliders)
@@ -142,16 +140,7 @@ def test_smooth_stop_comes_to_rest_at_half_the_speed_times_its_duration():
 
 # -- through the loop (ControlLoop.submit on a fake clock) -------------------------------------------
 def ready_loop(**options) -> ControlLoop:
-    hw = SimHardware(ROBOT.params, seed=3, start=parked_sliders(ROBOT.params))
-    loop = ControlLoop(ROBOT, hw, LoopOptions(**{"heartbeat_timeout": math.inf, **options}))
-    loop.start()
-    loop.run_for(30)
-    for c in (commands.Home(method="known_pose", confirmed=True), commands.Enable(),
-              commands.RunTrajectory(trajectory=SliderGoal(HOME, 0.5, 0.1, 0.5))):
-        assert loop.submit(c).accepted
-    loop.run_for(3000)
-    assert loop.supervisor.state is SafetyState.READY
-    return loop
+    return _ready_loop(ROBOT, **options)
 
 
 @pytest.fixture(scope="module")
