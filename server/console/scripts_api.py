@@ -434,18 +434,7 @@ class ScriptsService:
             force = plan.force_limit_n
         else:
             force = body.force_limit_n if body.force_limit_n is not None else _script_force_limit(built.extras or {})
-        guarded = "force_limit_n" in inspect.signature(client.run_trajectory).parameters
-        kwargs: dict[str, Any] = {}
-        if force is not None:
-            if guarded:
-                kwargs["force_limit_n"] = force
-            elif body.force_limit_n is not None:
-                raise HTTPException(422, "force_limit_n [N]: this control loop has no force guard; run without "
-                                         "force_limit_n or on a loop that has one")
-            elif plan is None:
-                log.warning("script %s: the loop has no force guard; its force limit %.4g N is not applied",
-                            script.name, force)
-                force = None
+        kwargs: dict[str, Any] = {} if force is None else {"force_limit_n": force}
         # the catalog's trajectory text and key as `prs3 script run` saves them (server.scripts.runner)
         description = f"{script.name}: {built.description}" if built.description else script.name
         with self._lock:

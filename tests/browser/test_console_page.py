@@ -317,8 +317,10 @@ def test_a_second_operator_sees_the_holder_and_takes_control_only_explicitly(con
         assert status == 200 and body["lease"]["holder"] == "page-a"  # nothing B did took it
 
         b.click("#lease-take")
+        # the answer's feedback and the role (from the status, which may come first) in either order
+        b.wait_for_function("() => (document.getElementById('fb-lease').textContent || '')"
+                            ".includes('you have control')")
         b.wait_for_function(role.format("operator · in control"))
-        assert "you have control" in (b.text_content("#fb-lease") or "")
         assert b.get_attribute("#machine", "disabled") is None
         a.wait_for_function(role.format("operator"))
         a.wait_for_function(reason_has.format("Control is held by Bob"))

@@ -266,7 +266,9 @@ def test_teach_by_jogging_then_save(api: Api, console: ConsoleRuntime) -> None:
               "eversion": -poses[:, 1].min()}
     for direction, value in expect.items():
         reached = live["reached_deg"][direction]
-        assert 1.0 < reached < 6.0, (direction, reached)
+        # each direction was reached (how far a wall-clock jog gets varies on a busy machine: CI saw
+        # 0.5° of the 1.8° planned); what the teach thread recorded must match the measured poses
+        assert 0.1 < reached < 6.0, (direction, reached)
         # the teach thread reads more samples than this test: it sees at least as far, and little beyond
         assert math.degrees(value) - 1e-6 <= reached <= math.degrees(value) + 0.3, (direction, reached)
     assert live["heave_m"] == pytest.approx(service.robot.params.geometry.home_heave, abs=1e-3)
