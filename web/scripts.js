@@ -227,9 +227,11 @@ async function preview() {
   const fb = $("fb-script");
   let body;
   try { body = source(); } catch (err) { ctx.feedback(fb, false, err.message); return; }
-  $("script-status").textContent = "previewing…";
+  // the preview's own line (the status line below belongs to the run's progress: a preview asked
+  // for by Run must not blank it while the run goes on)
+  $("script-info").textContent = "previewing…";
   const r = await ctx.api("POST", "/api/scripts/preview", body);
-  $("script-status").textContent = "";
+  if ($("script-info").textContent === "previewing…") $("script-info").textContent = "";
   SC.previews++;
   if (r.ok) { showPreview(r.data); fb.textContent = ""; }
   else { clearPreview(); ctx.feedback(fb, false, `preview ${ctx.REASONS[r.status] || ""} (${r.status}): ${r.error}`); }

@@ -114,7 +114,8 @@ def test_run_shows_progress_and_stop_stops(open_page: Any, console: Console, lis
     page.wait_for_function("() => window.prs3.scripts.state.progress.state === 'stopped'", timeout=30_000)
     stopped = page.evaluate("() => window.prs3.scripts.state.progress")
     assert stopped["elapsed_s"] < stopped["duration_s"]
-    assert "stopped" in page.locator("#script-status").inner_text()
+    text = page.evaluate("() => document.getElementById('script-status').textContent")
+    assert "stopped" in page.locator("#script-status").inner_text(), (text, stopped, page.errors)
     console.wait(lambda s: s["state"] == "ready", "the loop holds after the stop")
     assert page.errors == []
     # amplifiers off (idle, still homed: the next ready_at_home enables and moves home), so that a run
