@@ -29,6 +29,11 @@ HOME = ROBOT.home.sliders
 MAX_PERIOD = 10e-3
 """No period of the loop may stretch beyond this under any abuse [s]: the stalls this file guards
 against were 18-135 ms; a quiet loop on a shared 2-core machine already shows 4-6 ms now and then."""
+MACHINE_MARGIN = 2e-3
+"""On a machine whose quiet loop already stalls beyond MAX_PERIOD (a loaded CI runner: 10.2 ms at
+rest), the abuse may not stretch a period more than this beyond the quiet loop's longest [s]."""
+QUIET_BEFORE = 3000
+"""Records before the abuse that show what the machine does to a quiet loop (3 s at 1 kHz)."""
 FAULTS = {SafetyState.FAULT.code, SafetyState.ESTOP.code}
 
 
@@ -50,10 +55,19 @@ def records_since(c: LoopClient, start: int) -> np.ndarray:
 
 
 def assert_kept_its_period(c: LoopClient, start: int) -> None:
-    """Every period since record ``start`` was short and none was spent in fault or e-stop."""
+    """Every period since record ``start`` was short and none was spent in fault or e-stop.
+
+    Short: below MAX_PERIOD, or, where the machine itself stalls the quiet loop longer (the
+    QUIET_BEFORE records before ``start``), by at most MACHINE_MARGIN beyond its longest stall.
+    """
     rec = records_since(c, start)
     assert len(rec) > 50
-    assert float(rec["period"][1:].max()) < MAX_PERIOD, f"longest period {rec['period'][1:].max() * 1e3:.2f} ms"
+    quiet = c.state.reader(max(1, start - QUIET_BEFORE)).drain(max_records=min(start - 1, QUIET_BEFORE))
+    background = float(quiet["period"][1:].max()) if len(quiet) > 1 else 0.0
+    bound = max(MAX_PERIOD, background + MACHINE_MARGIN)
+    longest = float(rec["period"][1:].max())
+    assert longest < bound, (f"longest period {longest * 1e3:.2f} ms, bound {bound * 1e3:.2f} ms (the quiet "
+                             f"loop's longest before: {background * 1e3:.2f} ms)")
     assert not set(np.unique(rec["state"]).tolist()) & FAULTS
 
 

@@ -68,12 +68,13 @@ VIEWER_COMMANDS: tuple[type[commands.Command], ...] = (StatusQuery, EStop)
 DEAD_AFTER = 0.5
 """A loop that has not published for longer than this [s] (or DEAD_AFTER_PERIODS periods) is dead or frozen."""
 DEAD_AFTER_PERIODS = 50
-STALL_WAIT = 1.0
-"""A command to a loop whose process is alive but that has not published for :attr:`LoopClient.dead_after`
-waits up to this much longer [s] for it to publish again before it is refused with
-:class:`LoopDeadError` (a non-real-time loop starved on a busy machine, a VM pause: seen up to
-0.65 s on CI). The e-stop does not wait (its shared word is written first). The robot's safety
-does not hang on it: the loop's supervisor and the card's hardware watchdog act in the loop."""
+STALL_WAIT = 2.0
+"""A command to (or a snapshot of) a loop whose process is alive but that has not published for
+:attr:`LoopClient.dead_after` waits up to this much longer [s] for it to publish again before it is
+refused with :class:`LoopDeadError` (a non-real-time loop starved on a busy machine, a VM pause:
+seen up to 1.06 s on CI, just after a loop's start). The e-stop does not wait (its shared word is
+written first). The robot's safety does not hang on it: the loop's supervisor and the card's
+hardware watchdog act in the loop."""
 
 
 def running_pid(name: str) -> int | None:
@@ -532,10 +533,12 @@ class LoopClient:
     def snapshot_record(self) -> np.void:
         """The latest cycle's raw :data:`RECORD_DTYPE` record (consistent; the hot path).
 
+        A live loop that is silent (starved) is given :data:`STALL_WAIT` to publish again.
+
         Raises:
-            LoopDeadError: the loop is dead or frozen.
+            LoopDeadError: the loop is dead, or frozen beyond the wait.
         """
-        self.check_alive()
+        self._await_alive(STALL_WAIT)
         return self.state.snapshot()
 
     def snapshot(self) -> Sample:
