@@ -31,7 +31,9 @@ __all__ = [
     "PAYLOAD_RADIUS",
     "PERIOD_RANGE",
     "RobotParams",
+    "SIM_PRESETS",
     "Safety",
+    "Sim",
     "Workspace",
     "cylinder_payload",
     "default_robot_path",
@@ -284,6 +286,98 @@ class Safety:
     """A slider slower than this (and its braking reference done) is at rest [m/s]."""
 
 
+SimPreset = Literal["ideal", "prototype"]
+
+SIM_PRESETS: dict[str, dict[str, Any]] = {
+    "ideal": {},
+    "prototype": {
+        "current_bandwidth": 500.0,
+        "no_load_speed": 2600.0 * 2.0 * math.pi / 60.0,
+        "screw_stiffness": 5.0e6,
+        "screw_damping": 600.0,
+        "backlash": 5.0e-6,
+        "breakaway_friction": 22.5,
+        "stribeck_speed": 0.002,
+        "friction_scale": (1.0, 1.15, 0.9),
+        "friction_ripple": 0.1,
+        "friction_ripple_wavelength": 0.05,
+        "cogging_torque": 0.01,
+        "cogging_cycles": 6,
+        "delay_periods": 1,
+        "payload_mass": 0.5,
+        "force_noise": 0.5,
+        "force_noise_relative": 0.01,
+        "encoder_noise": 0.3,
+    },
+}
+"""The values each ``[sim] preset`` gives the keys of :class:`Sim` that the file leaves out.
+
+``"ideal"``: every effect off, the virtual robot follows the robot file's model exactly (up to
+the DAC and encoder quanta and the stick-slip of its Coulomb friction). ``"prototype"``: a
+plant as imperfect as the paper's prototype (README, "The virtual robot"), chosen so that the
+paper's tracking experiments at T = 10 ms land in its range (Table 6, Fig. 10).
+"""
+
+
+@dataclass(frozen=True)
+class Sim:
+    """What the virtual robot adds to the robot file's model: the imperfections of real drives
+    and mechanisms (each zero or off by default; ``preset`` fills the keys a file leaves out).
+
+    The laws never see these: they use the robot file's (or the identified) model, so every
+    effect here is a plant-model mismatch, as on a real robot. Used by the ``sim`` backend
+    (:class:`~server.model.simulator.VirtualRobot`, :class:`~server.io.sim.SimHardware`);
+    ignored on real cards.
+    """
+
+    preset: SimPreset = _f("", default="ideal")
+    """Where the unset keys come from (:data:`SIM_PRESETS`)."""
+    current_bandwidth: float = _f("Hz", ge=0.0, le=1e5, note="0: the current follows at once", default=0.0)
+    """Amplifier current loop: first-order lag of this bandwidth [Hz] (0: none)."""
+    no_load_speed: float = _f("rad/s", ge=0.0, le=1e5, note="0: no back-EMF limit", default=0.0)
+    """Supply-limited top motor speed [rad/s]: the available current falls linearly from the
+    peak at rest to 0 at this speed when motoring (back-EMF; 0: no limit)."""
+    screw_stiffness: float = _f("N/m", ge=0.0, le=1e10, note="0: a rigid transmission", default=0.0)
+    """Axial stiffness between the motor side and the slider side (ball screw and coupling, a
+    two-mass model with the encoder on the motor side) [N/m] (0: rigid)."""
+    screw_damping: float = _f("N*s/m", ge=0.0, le=1e6, default=0.0)
+    """Damping in parallel with ``screw_stiffness`` [N·s/m]."""
+    backlash: float = _f("m", ge=0.0, le=1e-3, note="a millimetre of play is a broken screw", default=0.0)
+    """Total play of the transmission (dead band of the spring, needs ``screw_stiffness``) [m]."""
+    breakaway_friction: float = _f("N", ge=0.0, le=1e4, note="0: the Coulomb friction", default=0.0)
+    """Static (breakaway) friction of each slider [N] (0: ``drive.coulomb_friction``)."""
+    stribeck_speed: float = _f("m/s", ge=0.0, le=1.0, note="0: no Stribeck curve", default=0.0)
+    """Characteristic speed of the Stribeck curve [m/s]: the sliding friction falls from the
+    breakaway force to the Coulomb force as exp(-(v/v_s)²) (0: Coulomb force at any speed)."""
+    friction_scale: Vec3 = _f("", ge=0.1, le=10.0, default=(1.0, 1.0, 1.0))
+    """Per-slider factor on the viscous, Coulomb and breakaway friction (sliders 1, 2, 3)."""
+    friction_ripple: float = _f("", ge=0.0, lt=1.0, default=0.0)
+    """Relative variation of each slider's friction along its stroke (amplitude of a sine in s)."""
+    friction_ripple_wavelength: float = _f("m", gt=0.0, le=_LAB_LENGTH, default=0.05)
+    """Wavelength of that variation along the stroke [m]."""
+    cogging_torque: float = _f("N*m", ge=0.0, le=10.0, default=0.0)
+    """Amplitude of the cogging (detent) torque of each motor [N·m]."""
+    cogging_cycles: int = _f("1/rev", ge=1, le=1000, default=6)
+    """Cogging cycles per motor revolution."""
+    delay: float = _f("s", ge=0.0, le=0.1, default=0.0)
+    """Measurement-to-output latency of the control path [s] (added to ``delay_periods``)."""
+    delay_periods: int = _f("", ge=0, le=10, default=0)
+    """The same latency in whole control periods (the paper writes at the next tick: 1)."""
+    payload_mass: float = _f("kg", ge=0.0, le=_LAB_MASS[1], default=0.0)
+    """A payload on the platform that the model does not know [kg] (a solid cylinder,
+    :func:`cylinder_payload`)."""
+    force_noise: float = _f("N", ge=0.0, le=1e3, default=0.0)
+    """White force noise on each slider, standard deviation [N]."""
+    force_noise_relative: float = _f("", ge=0.0, le=0.5, default=0.0)
+    """Drive-force noise as a fraction of the force (standard deviation)."""
+    encoder_noise: float = _f("count", ge=0.0, le=1e3, default=0.0)
+    """Measurement noise on the encoder reading before quantisation [count] (standard deviation)."""
+
+    def latency(self, period: float) -> float:
+        """The measurement-to-output latency [s] for a control period [s]."""
+        return self.delay + self.delay_periods * period
+
+
 @dataclass(frozen=True)
 class RobotParams:
     """Every parameter of one robot, SI units."""
@@ -295,6 +389,7 @@ class RobotParams:
     control: Control
     hardware: Hardware = field(default_factory=Hardware)
     safety: Safety = field(default_factory=Safety)
+    sim: Sim = field(default_factory=Sim)
     gravity: float = _f("m/s^2", ge=0.0, le=100.0, note="ten times the Earth's", default=9.81)
     name: str = "prs3-default"
 
@@ -323,7 +418,9 @@ def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
                 out.pop(key[: -len(suffix)], None)
         if dataclasses.is_dataclass(value) and not isinstance(value, type):
             value = _plain(dataclasses.asdict(value))
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
+        if key == "sim" and isinstance(value, dict) and "preset" in value:
+            out[key] = dict(value)  # a preset named anew: its values, then the given keys
+        elif isinstance(value, dict) and isinstance(out.get(key), dict):
             out[key] = _merge(out[key], value)
         else:
             out[key] = value
@@ -332,7 +429,7 @@ def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
 
 _SECTIONS = {"geometry": Geometry, "inertia": Inertia, "drive": Drive, "workspace": Workspace,
              "control": Control}
-_OPTIONAL_SECTIONS = {"hardware": Hardware, "safety": Safety}
+_OPTIONAL_SECTIONS = {"hardware": Hardware, "safety": Safety, "sim": Sim}
 _ALT_UNITS = {"rad": ("_deg", math.pi / 180.0), "rad/s": ("_rpm", 2.0 * math.pi / 60.0)}
 
 
@@ -386,6 +483,8 @@ def params_from_dict(data: dict[str, Any], *, source: str = "robot") -> RobotPar
         table = data.get(name, {})
         if not isinstance(table, dict):
             raise ConfigError(f"{source}: [{name}] must be a table")
+        if name == "sim":
+            table = _with_preset(table, source)
         sections[name] = _section(cls, table, name, source)
     top = {"gravity": data.get("gravity", 9.81), "name": data.get("name", "prs3-default")}
     if not isinstance(top["name"], str):
@@ -395,6 +494,19 @@ def params_from_dict(data: dict[str, Any], *, source: str = "robot") -> RobotPar
     params = RobotParams(**sections, gravity=gravity, name=top["name"])
     _check_physics(params, source)
     return params
+
+
+def _with_preset(table: dict[str, Any], source: str) -> dict[str, Any]:
+    """The ``[sim]`` table with its preset's values under the keys it leaves out."""
+    preset = table.get("preset", "ideal")
+    if preset not in SIM_PRESETS:
+        raise ConfigError(f"{source}: 'sim.preset' must be one of {', '.join(map(repr, SIM_PRESETS))}, got {preset!r}")
+    given = set(table)
+    for suffix, _ in _ALT_UNITS.values():  # no_load_speed_rpm sets no_load_speed
+        given |= {k[: -len(suffix)] for k in table if k.endswith(suffix)}
+    out = {k: (list(v) if isinstance(v, tuple) else v) for k, v in SIM_PRESETS[preset].items() if k not in given}
+    out.update(table)
+    return out
 
 
 def _meta(cls: type, name: str) -> dict[str, Any]:
@@ -559,6 +671,7 @@ def _check_physics(p: RobotParams, source: str) -> None:
         raise ConfigError(f"{source}: 'workspace.rod_angle_range' [rad] must lie within (-pi/2, pi/2)")
     _check_hardware(p.hardware, source)
     _check_safety(p, source)
+    _check_sim(p, source)
     if not p.hardware.watchdog > p.control.period:
         raise ConfigError(f"{source}: 'hardware.watchdog' = {p.hardware.watchdog:g} [s] must be > "
                           f"control.period = {p.control.period:g} [s]: every period would trip it")
@@ -609,3 +722,24 @@ def _check_safety(p: RobotParams, source: str) -> None:
     if len(set(lines.values())) != len(lines):
         raise ConfigError(f"{source}: 'hardware' digital outputs {lines} must be different channels")
 
+
+
+def _check_sim(p: RobotParams, source: str) -> None:
+    """The plant's imperfections are consistent with the drive they add to."""
+    sim, d = p.sim, p.drive
+    if sim.breakaway_friction and sim.breakaway_friction < d.coulomb_friction:
+        raise ConfigError(f"{source}: 'sim.breakaway_friction' = {sim.breakaway_friction:g} [N] must be >= "
+                          f"drive.coulomb_friction = {d.coulomb_friction:g} [N] (or 0: the Coulomb friction)")
+    if sim.backlash and not sim.screw_stiffness:
+        raise ConfigError(f"{source}: 'sim.backlash' = {sim.backlash:g} [m] needs sim.screw_stiffness > 0 [N/m] "
+                          "(play between two masses: a rigid transmission has none)")
+    if sim.screw_stiffness and d.rotor_inertia <= 0.0:
+        raise ConfigError(f"{source}: 'sim.screw_stiffness' needs drive.rotor_inertia > 0 [kg*m^2] "
+                          "(the motor side's mass)")
+    if sim.no_load_speed and sim.no_load_speed <= d.max_speed:
+        raise ConfigError(f"{source}: 'sim.no_load_speed' = {sim.no_load_speed:g} [rad/s] must be > "
+                          f"drive.max_speed = {d.max_speed:g} [rad/s] (or 0: no limit)")
+    if sim.latency(p.control.period) >= p.hardware.watchdog:
+        raise ConfigError(f"{source}: the latency sim.delay + sim.delay_periods x control.period = "
+                          f"{sim.latency(p.control.period):g} [s] must be < hardware.watchdog = "
+                          f"{p.hardware.watchdog:g} [s]")

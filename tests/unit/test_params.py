@@ -195,3 +195,55 @@ def test_default_robot_stops_in_category_1_with_brakes():
     p = load_params()
     assert (p.safety.estop_category, p.safety.fault_category, p.safety.braking_deceleration) == (1, 1, 20.0)
     assert p.hardware.holding_brakes and p.to_dict()["safety"]["max_braking_time"] == 0.5
+
+
+# -- [sim]: the virtual robot's imperfections ----------------------------------------------------
+def test_sim_section_defaults_to_the_ideal_plant(raw):
+    """Without [sim] every effect is off: no lag, rigid screw, no play, no latency, no payload, no noise."""
+    from server.model.params import Sim
+
+    sim = params_from_dict(raw).sim
+    assert sim == Sim() and sim.preset == "ideal"
+    assert sim.friction_scale == (1.0, 1.0, 1.0)
+    numeric = [v for k, v in vars(sim).items() if k not in ("preset", "friction_scale", "friction_ripple_wavelength",
+                                                            "cogging_cycles")]
+    assert numeric and all(v == 0 for v in numeric)
+    assert sim.latency(0.01) == 0.0
+
+
+def test_sim_preset_fills_the_keys_a_file_leaves_out(raw):
+    """preset = "prototype" gives SIM_PRESETS' values; a key the file sets wins (also in rpm)."""
+    from server.model.params import SIM_PRESETS
+
+    proto = SIM_PRESETS["prototype"]
+    p = params_from_dict({**raw, "sim": {"preset": "prototype"}})
+    for key, value in proto.items():
+        assert getattr(p.sim, key) == (tuple(value) if isinstance(value, list) else value), key
+    q = params_from_dict({**raw, "sim": {"preset": "prototype", "delay_periods": 3, "no_load_speed_rpm": 3000.0}})
+    assert q.sim.delay_periods == 3 and q.sim.no_load_speed == pytest.approx(3000.0 * math.pi / 30.0)
+    assert q.sim.screw_stiffness == proto["screw_stiffness"]
+    assert q.sim.latency(0.01) == pytest.approx(0.03)
+
+
+def test_sim_round_trips_and_replace_with_a_preset_starts_from_it(raw):
+    """to_dict() reloads to the same plant; replace(sim={"preset": ...}) takes that preset's values whole."""
+    p = params_from_dict(raw).replace(sim={"preset": "prototype", "backlash": 2e-6})
+    assert params_from_dict(p.to_dict()).sim == p.sim and p.sim.backlash == 2e-6
+    assert p.replace(sim={"delay": 0.002}).sim.screw_stiffness == p.sim.screw_stiffness
+    assert p.replace(sim={"preset": "ideal"}).sim.screw_stiffness == 0.0
+
+
+@pytest.mark.parametrize(("sim", "pattern"), [
+    ({"preset": "perfect"}, r"'sim.preset' must be one of 'ideal', 'prototype', got 'perfect'"),
+    ({"current_bandwidth": -1.0}, r"'sim.current_bandwidth' = -1 \[Hz\] must be >= 0"),
+    ({"backlash": 1e-5}, r"'sim.backlash' = 1e-05 \[m\] needs sim.screw_stiffness > 0"),
+    ({"breakaway_friction": 10.0}, r"'sim.breakaway_friction' = 10 \[N\] must be >= drive.coulomb_friction = 15"),
+    ({"no_load_speed_rpm": 1500.0}, r"'sim.no_load_speed' = 157.08 \[rad/s\] must be > drive.max_speed"),
+    ({"delay": 0.06}, r"latency .* = 0.06 \[s\] must be < hardware.watchdog = 0.05"),
+    ({"friction_scale": [1.0, 0.0, 1.0]}, r"'sim.friction_scale' = 0 \[\] must be >= 0.1"),
+    ({"cogging_cycles": 0}, r"'sim.cogging_cycles' = 0 \[1/rev\] must be >= 1"),
+    ({"stiffness": 1e6}, r"unknown key 'sim.stiffness'"),
+])
+def test_sim_values_are_refused_with_key_unit_and_bound(raw, sim, pattern):
+    with pytest.raises(ConfigError, match=pattern):
+        params_from_dict({**raw, "sim": sim})
