@@ -247,3 +247,16 @@ def test_sim_round_trips_and_replace_with_a_preset_starts_from_it(raw):
 def test_sim_values_are_refused_with_key_unit_and_bound(raw, sim, pattern):
     with pytest.raises(ConfigError, match=pattern):
         params_from_dict({**raw, "sim": sim})
+
+
+def test_the_robot_files_commented_sim_block_names_every_key_and_loads(raw):
+    """The shipped file documents [sim] as a commented block: uncommented, it loads, with every Sim key once."""
+    import dataclasses
+
+    from server.model.params import Sim
+
+    block = default_robot_path().read_text().split("# [sim]\n", 1)[1]
+    table = tomllib.loads("\n".join(line[2:] for line in block.splitlines()))
+    names = {k.removesuffix("_rpm") for k in table}
+    assert names == {f.name for f in dataclasses.fields(Sim)}
+    assert params_from_dict({**raw, "sim": table}).sim == Sim()
