@@ -20,6 +20,7 @@ from server.cli._common import (
     load_robot_arg,
     writable_dir,
 )
+from server.cli.identify import add_plant_argument
 from server.cli.runs import add_data_dir_argument, catalogue_files
 
 __all__ = ["register"]
@@ -48,6 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "seeded parameter errors")
     p.add_argument("--payload-mismatch", type=float, default=0.0, metavar="KG",
                    help="payload on the platform that the model does not know [kg]")
+    add_plant_argument(p)
     p.add_argument("--seed", type=int, default=0, help="seed of identification, encoder offsets and noise")
     p.add_argument("--controller-file", metavar="PATH", action="append", default=[],
                    help="also run the controller classes in this Python file (repeatable)")
@@ -117,7 +119,7 @@ def _run(args: argparse.Namespace) -> int:
         period = robot.params.control.period if args.period is None else args.period
         source: ex.ModelSource = "file" if args.model else args.model_source
         conditions = ex.Conditions(period=period, seed=args.seed, model=source, model_file=args.model,
-                                   payload_mismatch=args.payload_mismatch)
+                                   payload_mismatch=args.payload_mismatch, plant=args.plant)
         setup = ex.prepare(robot, conditions)
         files = args.controller_file
         if args.name == "point-to-point":
@@ -137,7 +139,7 @@ def _run(args: argparse.Namespace) -> int:
     except (Prs3Error, ValueError) as exc:
         return fail(str(exc), as_json=args.json, reason=type(exc).__name__)
     spec = f"experiment {args.name} period={period!r} duration={args.duration!r} cycles={args.cycles!r} " \
-           f"points={args.points!r} seed={args.seed}"
+           f"points={args.points!r} seed={args.seed} plant={result.plant}"
     runs = [(log, spec, f"prs3 experiment {args.name} --out {out}", (f"experiment:{args.name}",))
             for log in written.get("logs", [])]
     ids, problem = catalogue_files(args.data_dir, runs, kind="experiment")
@@ -153,7 +155,15 @@ def _run(args: argparse.Namespace) -> int:
 
 def _text(result, out: Path) -> str:
     lines = [result.markdown().split("\n## Conditions")[0].rstrip(), "",
+             f"plant: {result.plant} ({_effects(result.conditions.get('plant_effects', {}))})",
              f"model: {result.conditions['model']}", f"period: {result.conditions['period_s']:g} s",
              f"payload mismatch: {result.conditions['payload_mismatch_kg']:g} kg",
              f"written to {out}/ (table.md, result.json, logs/*.parquet, *.png)"]
     return "\n".join(lines)
+
+
+def _effects(effects: dict) -> str:
+    """The plant's [sim] effects that are on, ``key = value`` (or that every effect is off)."""
+    if not effects:
+        return "every [sim] effect off"
+    return ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in effects.items())

@@ -18,7 +18,19 @@ from server.cli._common import (
 )
 from server.cli.runs import add_data_dir_argument
 
-__all__ = ["register"]
+__all__ = ["PLANT_CHOICES", "add_plant_argument", "register"]
+
+
+PLANT_CHOICES = ("ideal", "prototype")
+"""The ``--plant`` presets: the keys of ``server.model.params.SIM_PRESETS`` (not imported here: the
+command line starts without the model package)."""
+
+
+def add_plant_argument(parser: argparse.ArgumentParser) -> None:
+    """``--plant ideal|prototype``: the virtual robot's [sim] preset (default: the robot file's [sim])."""
+    parser.add_argument("--plant", choices=PLANT_CHOICES, default=None,
+                        help="the virtual robot: 'ideal' (the model, every [sim] effect off) or 'prototype' "
+                             "(as imperfect as the paper's prototype); default: the robot file's [sim]")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,7 +39,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="FILE", default="model.toml", help="identified model file to write (TOML)")
     p.add_argument("--seed", type=int, default=0, help="seed of the excitation search, plant and noise")
     p.add_argument("--periods", type=int, default=12, help="excitation periods to run")
-    p.add_argument("--force-noise", type=float, default=0.01, help="relative drive-force noise (0.01 = 1%%)")
+    p.add_argument("--force-noise", type=float, default=None,
+                   help="relative drive-force noise (0.01 = 1%%); default: 1%% on an ideal plant, else the "
+                        "plant's [sim] noise")
+    add_plant_argument(p)
     p.add_argument("--json", action="store_true", help="print the table as JSON")
     add_data_dir_argument(p)
     p.set_defaults(func=_run)
@@ -40,9 +55,13 @@ def _run(args: argparse.Namespace) -> int:
     if problem:
         return fail(problem, as_json=args.json, reason="argument", code=ARGUMENT_ERROR)
     from server.experiments.identification import identify
+    from server.experiments.plant import is_ideal, with_plant
 
     robot = load_robot_arg(args)
-    res = identify(robot, seed=args.seed, periods=args.periods, force_noise=args.force_noise)
+    plant = with_plant(robot.params, args.plant)
+    noise = args.force_noise if args.force_noise is not None else 0.01 if is_ideal(plant.sim) else None
+    res = identify(robot, seed=args.seed, periods=args.periods, force_noise=noise,
+                   plant=None if plant == robot.params else plant)
     out = res.save(Path(args.out), robot)
     s = res.settings
     ids, problem = _catalogue(args, res, out)
@@ -55,7 +74,9 @@ def _run(args: argparse.Namespace) -> int:
                             "identified": r.identified} for r in res.rows]}, indent=2))
         return 0
     print(res.table())
-    print(f"\n{s['identified']} of {res.base.count} base parameters identified from {s['rows']} equations "
+    effects = ", ".join(f"{k} = {v}" for k, v in s["plant_effects"].items()) or "every [sim] effect off"
+    print(f"\nplant: {s['plant']} ({effects})")
+    print(f"{s['identified']} of {res.base.count} base parameters identified from {s['rows']} equations "
           f"({s['periods']} periods of a {s['harmonics']}-harmonic Fourier excitation "
           f"at {s['base_frequency_hz']:g} Hz, "
           f"{100 * s['force_noise_relative']:g}% force noise, 1/{s['encoder_counts_per_metre']:g} m encoder quantum, "

@@ -4,7 +4,10 @@ What makes the virtual experiments honest, as on the real robot: the control law
 model the robot does not obey exactly (identified on the virtual robot by default, or read
 from a model file), and the virtual robot has friction with stiction, 12-bit DAC
 quantisation, 1 µm encoder quantisation (10 000 counts per 10 mm turn), a little force
-noise, and optionally a payload the model does not know. :class:`Conditions` states all of
+noise, and optionally a payload the model does not know. The plant is the robot file's
+``[sim]`` or a named preset (:attr:`Conditions.plant`): on the ideal plant (every ``[sim]``
+effect off) the historic conditions add stiction and force noise; a plant with effects of its
+own (the ``"prototype"``) is simulated as its ``[sim]`` says. :class:`Conditions` states all of
 it; :func:`prepare` builds the model and the plant's parameters once for every run of an
 experiment, and :meth:`Setup.hardware` a fresh simulated backend per run.
 """
@@ -20,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from server.errors import ConfigError
+from server.experiments import plant as plants
 from server.experiments.identification import identify
 from server.io.sim import SimHardware
 from server.model.dynamics import DynamicModel, standard_parameters
@@ -52,6 +56,10 @@ class Conditions:
         force_noise: white force noise on each slider, standard deviation [N].
         force_noise_relative: drive-force noise as a fraction of the force (std).
         perturbation: relative parameter error of the ``"perturbed"`` model (std).
+        plant: the virtual robot's ``[sim]``: a preset (``"ideal"``, ``"prototype"``,
+            :data:`~server.model.params.SIM_PRESETS`) or ``None``, the robot file's own. The
+            three conditions above (stiction and force noise) apply only on an ideal plant
+            (every effect off); on any other the ``[sim]``'s own values hold.
     """
 
     period: float = 0.001
@@ -63,8 +71,12 @@ class Conditions:
     force_noise: float = 0.5
     force_noise_relative: float = 0.005
     perturbation: float = 0.05
+    plant: plants.PlantName | None = None
 
     def __post_init__(self) -> None:
+        if self.plant is not None and self.plant not in plants.PLANTS:
+            raise ConfigError(f"plant must be one of {', '.join(plants.PLANTS)} (or None: the robot file's "
+                              f"[sim]), got {self.plant!r}")
         if not (math.isfinite(self.period) and 1e-4 <= self.period <= 0.05):  # below 0.1 ms: hours per run
             raise ConfigError(f"period must be in [0.0001, 0.05] [s], got {self.period!r}")
         if self.model not in _SOURCES:
@@ -87,7 +99,8 @@ class Setup:
 
     Attributes:
         robot: the robot as the controller knows it (kinematics, workspace, drive).
-        plant_params: what the virtual robot simulates (the robot plus any payload).
+        plant_params: what the virtual robot simulates (the robot with the plant's ``[sim]``,
+            plus any payload).
         model: the dynamic model the laws use.
         conditions: the conditions asked for.
         model_description: where the model came from, in words.
@@ -123,28 +136,41 @@ class Setup:
             run: index of the run, mixed into the seed so runs see different noise.
         """
         c = self.conditions
+        seed, at = c.seed * 1000 + run, np.asarray(start, dtype=float)
+        if not plants.is_ideal(self.plant_params.sim):  # the plant's [sim] says it all
+            return SimHardware(self.plant_params, seed=seed, start=at, friction=True, quantize_dac=True)
         fc = self.plant_params.drive.coulomb_friction
-        return SimHardware(self.plant_params, seed=c.seed * 1000 + run, start=np.asarray(start, dtype=float),
-                           friction=True, static_friction=fc * c.static_friction_ratio,
-                           quantize_dac=True, force_noise=c.force_noise,
-                           force_noise_relative=c.force_noise_relative)
+        return SimHardware(self.plant_params, seed=seed, start=at, friction=True,
+                           static_friction=fc * c.static_friction_ratio, quantize_dac=True,
+                           force_noise=c.force_noise, force_noise_relative=c.force_noise_relative)
+
+    def _noise_and_stiction(self) -> tuple[float, float, float]:
+        """The plant's breakaway force [N], force noise [N] and relative force noise [1]."""
+        c, sim, fc = self.conditions, self.plant_params.sim, self.plant_params.drive.coulomb_friction
+        if plants.is_ideal(sim):
+            return fc * c.static_friction_ratio, c.force_noise, c.force_noise_relative
+        return sim.breakaway_friction or fc, sim.force_noise, sim.force_noise_relative
 
     def describe(self) -> dict[str, Any]:
         """The conditions as plain values (for the JSON metadata and the Markdown header)."""
         c, d = self.conditions, self.plant_params.drive
+        static, noise, noise_rel = self._noise_and_stiction()
         return {
             "period_s": c.period,
             "model": self.model_description,
             "model_source": self.model_source,
-            "plant": "virtual robot (server.model.simulator.VirtualRobot, RK4, exact FK) through "
-                     "the simulated I/O backend (server.io.sim.SimHardware)",
+            "plant": plants.label(self.plant_params),
+            "plant_effects": plants.effects(self.plant_params.sim, c.period),
+            "plant_preset": c.plant if c.plant is not None else "the robot file's [sim]",
+            "simulator": "virtual robot (server.model.simulator.VirtualRobot, RK4, exact FK) through "
+                         "the simulated I/O backend (server.io.sim.SimHardware)",
             "friction": {"viscous_n_s_per_m": d.viscous_friction, "coulomb_n": d.coulomb_friction,
-                         "static_n": d.coulomb_friction * c.static_friction_ratio, "stick_slip": True},
+                         "static_n": static, "stick_slip": True},
             "dac": {"bits": d.dac_bits, "range_v": list(d.dac_range),
                     "lsb_v": (d.dac_range[1] - d.dac_range[0]) / (1 << d.dac_bits)},
             "encoder": {"counts_per_rev": d.encoder_counts_per_rev, "resolution_m": 1.0 / d.counts_per_metre,
                         "counter_bits": d.encoder_counter_bits},
-            "force_noise": {"std_n": c.force_noise, "relative_std": c.force_noise_relative},
+            "force_noise": {"std_n": noise, "relative_std": noise_rel},
             "payload_mismatch_kg": c.payload_mismatch,
             "seed": c.seed,
             **self.info,
@@ -159,9 +185,15 @@ def _perturbed(params: RobotParams, relative: float, seed: int) -> DynamicModel:
                         gravity=params.gravity)
 
 
-def _identified(robot: Robot, seed: int) -> tuple[DynamicModel, dict[str, Any], IdentificationResult]:
-    """Identify the model on the virtual robot (:func:`server.experiments.identification.identify`)."""
-    result = identify(robot, seed=seed)
+def _identified(robot: Robot, seed: int, plant: RobotParams) -> tuple[DynamicModel, dict[str, Any],
+                                                                      IdentificationResult]:
+    """Identify the model on the virtual robot (:func:`server.experiments.identification.identify`),
+    the ``plant`` before any payload the model does not know is put on."""
+    bare = plants.without_payload(plant)
+    if bare == robot.params:  # the ideal plant: the historic 1 % force noise
+        result = identify(robot, seed=seed)
+    else:  # the plant's [sim], its noise included
+        result = identify(robot, seed=seed, plant=bare, force_noise=None)
     info = {"identification_validation_error_percent": float(result.validation_error_percent),
             "identification_planned_condition": float(result.planned_condition)}
     return result.model(robot), info, result
@@ -185,9 +217,10 @@ def prepare(robot: Robot, conditions: Conditions) -> Setup:
     """
     c = conditions
     params = robot.params
-    plant = params
+    sim_plant = plants.with_plant(params, c.plant)
+    plant = sim_plant
     if c.payload_mismatch > 0.0:
-        plant = params.replace(inertia=_payload(params, c.payload_mismatch))
+        plant = sim_plant.replace(inertia=_payload(params, c.payload_mismatch))
     info: dict[str, Any] = {}
     identification = None
     source: str = c.model
@@ -200,10 +233,13 @@ def prepare(robot: Robot, conditions: Conditions) -> Setup:
     elif c.model == "nominal":
         model = DynamicModel.from_params(params)
         text = "nominal (the robot file's parameters: exact for the plant unless a payload is added)"
+        if not plants.is_ideal(sim_plant.sim):
+            text = "nominal (the robot file's parameters; the plant's [sim] effects are not in it)"
     else:
         if c.model == "identified":
-            model, info, identification = _identified(robot, c.seed)
-            text = f"identified on the virtual robot (server.experiments.identification, seed {c.seed})"
+            model, info, identification = _identified(robot, c.seed, sim_plant)
+            text = (f"identified on the virtual robot, {plants.label(sim_plant)} plant "
+                    f"(server.experiments.identification, seed {c.seed})")
         else:
             model = _perturbed(params, c.perturbation, c.seed)
             text = (f"nominal with seeded {c.perturbation:.0%} relative errors on every inertial and "
@@ -211,4 +247,7 @@ def prepare(robot: Robot, conditions: Conditions) -> Setup:
     if c.payload_mismatch > 0.0:
         text += (f"; the plant carries {c.payload_mismatch:g} kg of payload the model does not know "
                  f"(a cylinder r = {PAYLOAD_RADIUS:g} m, h = {PAYLOAD_HEIGHT:g} m on the platform)")
+    if sim_plant.sim.payload_mass > 0.0:
+        text += (f"; the plant's [sim] carries {sim_plant.sim.payload_mass:g} kg of payload the model does not know"
+                 + (" (identification ran without it)" if c.model == "identified" else ""))
     return Setup(robot, plant, model, c, text, source, info, identification)

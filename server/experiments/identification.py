@@ -14,6 +14,8 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -21,6 +23,7 @@ import numpy.typing as npt
 from server.control.registry import create_controller
 from server.control.runtime.runner import RunLog, run_closed_loop
 from server.control.trajectories import MultiSine, SineComponent, TaskTrajectory, plan
+from server.experiments.plant import effects, fold_payload, label
 from server.io.sim import SimHardware
 from server.model.dynamics import DynamicModel, base_parameters, regressor_batch
 from server.model.excitation import FourierExcitation, optimise_excitation
@@ -38,12 +41,35 @@ __all__ = ["identify"]
 Array = npt.NDArray[np.float64]
 
 
-def _run(robot: Robot, trajectory: TaskTrajectory, *, seed: int, force_noise: float, control_model: DynamicModel,
-         period: float, plant: RobotParams) -> RunLog:
-    """Plan ``trajectory`` and follow it with Paden–Panja on a fresh virtual robot."""
+@dataclass(frozen=True)
+class _Aligned:
+    """A run's samples (:class:`~server.model.identification.Measurements`) with each command
+    moved to the period in which it drove the plant."""
+
+    t: Array
+    sliders: Array
+    volts: Array
+    period: float
+
+
+def _aligned(log: RunLog, periods: int) -> RunLog | _Aligned:
+    """``log`` with a known output latency of whole ``periods`` undone: the command logged at
+    period k drives the plant from period k + ``periods`` (``[sim] delay_periods``, the paper's
+    write at the next tick); without it the rows would pair each force with the motion of
+    ``periods`` earlier."""
+    if periods <= 0:
+        return log
+    return _Aligned(log.t[periods:], log.sliders[periods:], log.volts[:-periods], log.period)
+
+
+def _run(robot: Robot, trajectory: TaskTrajectory, *, seed: int, force_noise: float | None,
+         control_model: DynamicModel, period: float, plant: RobotParams) -> RunLog:
+    """Plan ``trajectory`` and follow it with Paden–Panja on a fresh virtual robot ``plant`` (its
+    ``[sim]`` latency included); ``force_noise`` None: the plant's ``[sim]`` noise."""
     jt = plan(robot, trajectory, period=period)
-    sim = VirtualRobot(plant, seed=seed, force_noise_relative=force_noise)
-    hw = SimHardware(robot.params, plant=sim, start=jt.position[0])
+    options: dict[str, Any] = {} if force_noise is None else {"force_noise_relative": force_noise}
+    sim = VirtualRobot(plant, seed=seed, **options)
+    hw = SimHardware(plant, plant=sim, start=jt.position[0])
     controller = create_controller("paden-panja", control_model, robot.params,
                                    friction_compensation="reference")
     return run_closed_loop(robot, hw, controller, lambda k, t: jt.at(k), len(jt), period=period,
@@ -76,7 +102,7 @@ def _validation_trajectory(robot: Robot, seconds: float) -> MultiSine:
                      duration=seconds, fade=1.0)
 
 
-def identify(robot: Robot, *, seed: int = 0, periods: int = 12, force_noise: float = 0.01,
+def identify(robot: Robot, *, seed: int = 0, periods: int = 12, force_noise: float | None = 0.01,
              base_frequency: float = 0.4, harmonics: int = 6, period: float | None = None,
              control_model: DynamicModel | None = None, max_condition: float = 1e4,
              tolerance: float = 0.01, candidates: int = 200, max_evaluations: int = 800,
@@ -88,7 +114,8 @@ def identify(robot: Robot, *, seed: int = 0, periods: int = 12, force_noise: flo
             and the nominal values of parameters the data cannot separate).
         seed: seeds the excitation search, the plant and its noise.
         periods: periods of the excitation that are run.
-        force_noise: relative force noise of the plant's drives (std, e.g. 0.01 = 1%).
+        force_noise: relative force noise of the plant's drives (std, e.g. 0.01 = 1%; None:
+            the plant's ``[sim]`` values, noise and every other effect).
         base_frequency: ω_f/2π of the excitation [Hz]. harmonics: N of the series.
         period: control period [s] (default: the robot's).
         control_model: model of the tracking controller during the runs (default: nominal).
@@ -97,7 +124,8 @@ def identify(robot: Robot, *, seed: int = 0, periods: int = 12, force_noise: flo
         candidates, max_evaluations: effort of the excitation search.
         validation_seconds: length of the validation run [s].
         plant: the virtual robot's own parameters when they differ from the robot file (a
-            payload, other masses); the table's true values are then the plant's.
+            payload, other masses, a ``[sim]`` section: its effects and latency are simulated);
+            the table's true values are then the plant's (a ``[sim]`` payload included).
 
     Raises:
         IllConditionedError: the data cannot separate the base parameters.
@@ -111,18 +139,22 @@ def identify(robot: Robot, *, seed: int = 0, periods: int = 12, force_noise: flo
     exc, planned = optimise_excitation(robot.params, kb, harmonics=harmonics, base_frequency=base_frequency,
                                        seed=seed, candidates=candidates, max_evaluations=max_evaluations)
     model = control_model or DynamicModel.from_params(robot.params)
-    plant_params = plant or robot.params
+    given = plant or robot.params
+    plant_params = fold_payload(given)
     log = _run(robot, _PeriodicExcitation(exc, periods), seed=seed, force_noise=force_noise,
                control_model=model, period=T, plant=plant_params)
-    k, f, joint = measured_rows(robot, base, log, decimate=5)
+    shift = round(plant_params.sim.latency(T) / T)  # a fraction of a period is left in the rows
+    k, f, joint = measured_rows(robot, base, _aligned(log, shift), decimate=5)
     rows, est = estimate_base_parameters(robot, base, k, f, joint, plant=plant_params, tolerance=tolerance,
                                          max_condition=max_condition)
     values = np.array([r.estimate for r in rows])
     vlog = _run(robot, _validation_trajectory(robot, validation_seconds), seed=seed + 1, force_noise=force_noise,
                 control_model=model, period=T, plant=plant_params)
-    kv, fv, _ = measured_rows(robot, base, vlog, decimate=5)
+    kv, fv, _ = measured_rows(robot, base, _aligned(vlog, shift), decimate=5)
     err = math.sqrt(float(np.mean((kv @ values - fv) ** 2)))
-    settings = {"seed": seed, "periods": periods, "force_noise_relative": force_noise,
+    noise = given.sim.force_noise_relative if force_noise is None else force_noise
+    settings = {"seed": seed, "plant": label(given), "plant_effects": effects(given.sim, T),
+                "periods": periods, "latency_periods_aligned": shift, "force_noise_relative": noise,
                 "base_frequency_hz": base_frequency, "harmonics": harmonics, "period_s": T,
                 "rows": est.rows, "condition_number": est.condition, "planned_condition": planned,
                 "identified": sum(r.identified for r in rows),

@@ -79,7 +79,7 @@ def write_log(log: RunLog, path: Path, *, pose_reference: npt.ArrayLike | None =
 
 def _figures(result: ExperimentResult, out: Path) -> list[Path]:
     logs, refs = result.logs, result.task_reference
-    period_ms = f"T = {result.conditions['period_s'] * 1e3:g} ms"
+    period_ms = f"T = {result.conditions['period_s'] * 1e3:g} ms, {result.plant} plant"
     files: list[Path] = []
     if result.experiment in ("point-to-point", "tracking"):
         pair = {k: v for k, v in logs.items() if k in _PAPER_PAIR} if result.experiment == "tracking" else logs

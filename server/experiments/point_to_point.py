@@ -12,6 +12,7 @@ from pathlib import Path
 
 from server.experiments.conditions import Setup
 from server.experiments.metrics import error_row
+from server.experiments.paper import table_beside_paper
 from server.experiments.references import set_points
 from server.experiments.result import ExperimentResult, Row
 from server.experiments.runs import build_controller, gain_choices, run_law
@@ -47,5 +48,7 @@ def run_point_to_point(setup: Setup, *, hold: float = 2.0, laws: Sequence[str] =
         rows.append(Row(name, error_row(log.controller, log.error, kind="table5"), name))
     summary = {"set_points": [[float(v) for v in p] for p in schedule.poses],
                "hold_s": list(schedule.holds)}
+    paper = table_beside_paper("table5", {r.name: (list(r.errors.sum_error), list(r.errors.rms)) for r in rows},
+                               setup.period)
     return ExperimentResult("point-to-point", "table5", tuple(rows), setup.describe(),
-                            tuple(c.as_dict() for c in choices.values()), logs, task_refs, summary)
+                            tuple(c.as_dict() for c in choices.values()), logs, task_refs, summary, paper)

@@ -10,6 +10,7 @@ import numpy.typing as npt
 
 from server.control.runtime.runner import RunLog
 from server.errors import NotFoundError
+from server.experiments import paper as paper_figures
 from server.experiments.metrics import ErrorRow
 
 __all__ = ["ExperimentResult", "Row"]
@@ -61,6 +62,7 @@ class ExperimentResult:
         logs: every run's full log by key.
         task_reference: the task-space reference of each log, (N, 3) [m, rad].
         summary: experiment-specific figures (the sweep's slopes...).
+        paper: the paper's figures beside ours (:mod:`server.experiments.paper`; empty: none).
     """
 
     experiment: str
@@ -71,6 +73,12 @@ class ExperimentResult:
     logs: dict[str, RunLog] = field(repr=False, default_factory=dict)
     task_reference: dict[str, Array] = field(repr=False, default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
+    paper: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def plant(self) -> str:
+        """The plant the runs were on, in a few words (:meth:`Setup.describe`'s ``plant``)."""
+        return str(self.conditions.get("plant", "virtual robot"))
 
     def row(self, name: str, frequency: float | None = None) -> Row:
         """The row of a law (and, in the sweep, a frequency [Hz]); KeyError naming the valid ones."""
@@ -82,14 +90,15 @@ class ExperimentResult:
     def as_dict(self) -> dict[str, Any]:
         """The JSON form (``--json``): metadata and the rows (errors in metres)."""
         return {"experiment": self.experiment, "table": self.kind, "units": "m",
-                "rows": [r.as_dict() for r in self.rows], "summary": self.summary,
-                "conditions": self.conditions, "gains": list(self.gains)}
+                "plant": self.plant, "rows": [r.as_dict() for r in self.rows], "summary": self.summary,
+                "paper": self.paper, "conditions": self.conditions, "gains": list(self.gains)}
 
     def markdown(self) -> str:
         """The table as Markdown, headed by the conditions (figures in metres, like the paper)."""
         sum_head, rms_head, title = _TITLES[self.kind]
         c = self.conditions
-        lines = [f"# Experiment: {self.experiment}", "", f"{title}.", ""]
+        lines = [f"# Experiment: {self.experiment} on the {self.plant} plant", "", f"{title}.", "",
+                 f"Plant: {self.plant}: {_fmt(c.get('plant_effects', {})) or 'every [sim] effect off'}.", ""]
         freq = any(r.frequency is not None for r in self.rows)
         head = ["Controller"] + (["f [Hz]"] if freq else [])
         head += [f"{sum_head} q{j} [m]" for j in (1, 6, 8)] + [f"{rms_head} q{j} [m]" for j in (1, 6, 8)]
@@ -102,6 +111,7 @@ class ExperimentResult:
         if self.summary:
             lines += ["", "## Summary", ""]
             lines += [f"- {k}: {_fmt(v)}" for k, v in self.summary.items()]
+        lines += paper_figures.markdown(self.paper, self.kind)
         lines += ["", "## Conditions", ""]
         lines += [f"- {k}: {_fmt(v)}" for k, v in c.items()]
         lines += ["", "## Gains", ""]

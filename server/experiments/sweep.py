@@ -16,6 +16,7 @@ import numpy.typing as npt
 
 from server.experiments.conditions import Setup
 from server.experiments.metrics import error_row, slope
+from server.experiments.paper import sweep_beside_paper
 from server.experiments.references import sweep_frequencies, sweep_sine
 from server.experiments.result import ExperimentResult, Row
 from server.experiments.runs import build_controller, gain_choices, run_law
@@ -63,5 +64,6 @@ def run_sweep(setup: Setup, *, frequencies: Sequence[float] | npt.NDArray[np.flo
                                   "rms_m": curves, "slope_m_per_hz": slopes}
     if "pid" in slopes and "paden-panja" in slopes and slopes["paden-panja"] != 0.0:
         summary["slope_ratio_pid_to_paden"] = slopes["pid"] / slopes["paden-panja"]
+    paper = sweep_beside_paper(slopes, curves, setup.period)
     return ExperimentResult("sweep", "table6", tuple(rows), setup.describe(),
-                            tuple(c.as_dict() for c in choices.values()), logs, task_refs, summary)
+                            tuple(c.as_dict() for c in choices.values()), logs, task_refs, summary, paper)

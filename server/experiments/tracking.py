@@ -13,6 +13,7 @@ from pathlib import Path
 
 from server.experiments.conditions import Setup
 from server.experiments.metrics import error_row
+from server.experiments.paper import table_beside_paper
 from server.experiments.references import multisine
 from server.experiments.result import ExperimentResult, Row
 from server.experiments.runs import build_controller, gain_choices, run_law
@@ -55,5 +56,7 @@ def run_tracking(setup: Setup, *, duration: float = 20.0,
         summary["worst_tracking_rms_m"] = worst
         summary["best_point_to_point_rms_m"] = best
         summary["tracking_beats_point_to_point"] = bool(worst < best)
+    paper = table_beside_paper("table6", {r.name: (list(r.errors.sum_error), list(r.errors.rms)) for r in rows},
+                               setup.period)
     return ExperimentResult("tracking", "table6", tuple(rows), setup.describe(),
-                            tuple(c.as_dict() for c in choices.values()), logs, task_refs, summary)
+                            tuple(c.as_dict() for c in choices.values()), logs, task_refs, summary, paper)

@@ -14,11 +14,20 @@ names it, so that its guardian can make the outputs safe if the process dies), e
 The plant is driven from those registers. With ``hardware.holding_brakes`` the plant's
 brakes follow the brake line after ``brake_engage_time`` / ``brake_release_time`` of
 simulated time and hold each slider up to ``brake_holding_force``.
+
+The control path's measurement-to-output latency ``params.sim.latency(period)`` (``[sim]
+delay`` + ``delay_periods`` x period; the paper computes within 4 ms of its 10 ms period and
+writes at the next tick) delays each written command on its way to the plant: a command
+written at plant time t drives the plant from t + latency on (a queue of apply times and
+volts; a period that a switch falls in is run in pieces). Latency 0 is the plain sample and
+hold. The amplifier enable is not delayed (a hardware line: disabling cuts the current at
+once and drops the commands still in flight).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Any, Literal
 
 import numpy as np
@@ -66,6 +75,9 @@ class SimHardware(HardwareInterface):
         self._brake_age = 0.0  # simulated time since the brake register changed [s]
         self._brake_delays = (hw.brake_release_time, hw.brake_engage_time)  # by "engaged"
         self._applied = np.zeros(3)
+        self._latency = params.sim.latency(self._period)  # [s]
+        self._in_flight: deque[tuple[float, npt.NDArray[np.float64]]] = deque()  # (plant time [s], volts)
+        self._due = np.zeros(3)  # the delayed command the plant sees now [V]
         if self._brake_force > 0.0:
             self.plant.set_brakes(True, self._brake_force)  # spring-applied: engaged at power-up
         self._fault: Fault = "none"
@@ -116,12 +128,16 @@ class SimHardware(HardwareInterface):
             out[:] = 0.0  # a dead card leaves its outputs at 0 V (power-on reset)
             raise OSError("simulated DAC card does not answer")
         out[:] = volts if self.amplifiers_enabled else 0.0
+        if self._latency > 0.0:
+            self._in_flight.append((self.plant.time + self._latency, out.copy()))
 
     def _set_amplifiers(self, enabled: bool) -> None:
         card = self.card
         card.enable = enabled
         if not enabled:
             card.volts[:] = 0.0
+            self._in_flight.clear()
+            self._due[:] = 0.0
 
     def _set_brakes(self, engaged: bool) -> None:
         self.card.brakes_engaged = engaged
@@ -137,7 +153,8 @@ class SimHardware(HardwareInterface):
 
     # -- per cycle -------------------------------------------------------------------------
     def read(self, t: float, dt: float) -> Status:
-        """Let the plant run for the elapsed period ``dt`` [s] with the held command, then read.
+        """Let the plant run for the elapsed period ``dt`` [s] with the held command (each written
+        command from its apply time on, with a latency), then read.
 
         Advancing at read time by the period that really elapsed keeps the encoders' count
         step consistent with ``dt`` even after a stall (sample and hold of the last write).
@@ -157,12 +174,40 @@ class SimHardware(HardwareInterface):
         told to grip."""
         card = self.card
         applied = self._applied  # a plain float64 3-vector: the plant's fast path
-        applied[:] = card.volts if card.enable else 0.0
         held = min(dt, self._watchdog)
-        self._run_plant(applied, held, card.brakes_engaged)
+        if self._latency > 0.0:
+            self._run_delayed(held, card.brakes_engaged)
+        else:
+            applied[:] = card.volts if card.enable else 0.0
+            self._run_plant(applied, held, card.brakes_engaged)
         if dt > held:
+            if self._latency > 0.0:
+                self._take_due(self.plant.time + (dt - held))  # relay open: they arrive unpowered
             applied[:] = 0.0
             self._run_plant(applied, dt - held, True)
+
+    def _take_due(self, t: float) -> None:
+        """Make the latest command due by plant time ``t`` [s] the one in effect (the earlier ones
+        are over)."""
+        tol = 1e-9 * self._period  # float sums of the periods: a switch at the edge is at the edge
+        queue = self._in_flight
+        while queue and queue[0][0] <= t + tol:
+            self._due = queue.popleft()[1]
+
+    def _run_delayed(self, dt: float, brake_line: bool) -> None:
+        """``dt`` [s] of plant time with each queued command from its apply time on: the
+        period is run in pieces between the switch times that fall inside it."""
+        applied, card, plant, queue = self._applied, self.card, self.plant, self._in_flight
+        end = plant.time + dt
+        tol = 1e-9 * self._period
+        left = dt  # a period without a switch is one step of exactly dt, as without latency
+        while left > 0.0:
+            t = plant.time
+            self._take_due(t)
+            h = queue[0][0] - t if queue and queue[0][0] < end - tol else left
+            applied[:] = self._due if card.enable else 0.0
+            self._run_plant(applied, h, brake_line)
+            left = 0.0 if h == left else left - h
 
     def _run_plant(self, volts: npt.NDArray[np.float64], dt: float, brake_line: bool) -> None:
         """``dt`` [s] of plant time: up to two periods (a period and its jitter) in one step, as

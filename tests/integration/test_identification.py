@@ -20,11 +20,15 @@ from server.model.model_file import load_model
 
 ROBOT = load_robot()
 FAST = dict(candidates=40, max_evaluations=250, periods=6, validation_seconds=6.0)
+"""A quick excitation search: enough to see a payload, not to separate every base parameter."""
+FULL_SEARCH = dict(periods=6, validation_seconds=6.0)
+"""The default excitation search (seed 0): a quick one left slider 2's mass and rod 2's first
+moment near-collinear with numpy 2.4 / scipy 1.17 (condition 452 instead of 336)."""
 
 
 @pytest.fixture(scope="module")
 def result():
-    return identify(ROBOT, seed=0, **FAST)
+    return identify(ROBOT, seed=0, **FULL_SEARCH)
 
 
 def test_parameters_carrying_force_are_recovered_within_5_percent(result):

@@ -162,3 +162,111 @@ def test_a_stall_longer_than_the_watchdog_runs_unpowered_braked_and_never_raises
     assert hw.plant.brakes_engaged
     np.testing.assert_allclose(hw.plant.true_state.sliders, ref.plant.true_state.sliders, atol=1e-6)
     np.testing.assert_allclose(hw.plant.true_state.velocity, 0.0, atol=1e-6)
+
+
+# -- measurement-to-output latency (params.sim.latency) -------------------------------------------
+T = ROBOT.params.control.period
+
+
+def _delayed_run(steps: int, **sim) -> tuple[SimHardware, list[np.ndarray], list[np.ndarray]]:
+    """A brake-less backend with ``[sim]`` latency keys, a 1.5/1/0.5 V step written at tick 5:
+    the backend, the volts on the card after each write, and the plant's true sliders after each read."""
+    params = ROBOT.params.replace(hardware={"holding_brakes": False}, sim=sim)
+    hw = SimHardware(params, seed=3)
+    hw.configure()
+    hw.home_to(ROBOT.home.sliders)
+    hw.activate()
+    written, sliders = [], []
+    for k in range(steps):
+        assert hw.read(k * T, T) is Status.OK, hw.last_error
+        sliders.append(hw.plant.true_state.sliders)
+        hw.set_command([1.5, 1.0, 0.5] if k >= 5 else [0.0, 0.0, 0.0])
+        assert hw.write(k * T, T) is Status.OK
+        written.append(np.array(hw.card.volts, dtype=np.float64))
+    return hw, written, sliders
+
+
+def _reference(hw: SimHardware, pieces) -> list[np.ndarray]:
+    """A bare plant like the backend's, stepped by ``pieces(k)`` = [(volts, dt), ...] in period k."""
+    from server.model.simulator import VirtualRobot
+
+    plant = VirtualRobot(hw.plant.params, seed=3)
+    out = []
+    for k in range(_STEPS):
+        for volts, dt in pieces(k):
+            plant.step(volts, dt)
+        out.append(plant.true_state.sliders)
+    return out
+
+
+_STEPS = 40
+
+
+def _shifted(written: list[np.ndarray], shift: float):
+    """The command in effect ``shift`` periods after each write, as the pieces of each period k
+    (the read of period k runs the plant from tick k-1 to tick k)."""
+    zero = np.zeros(3)
+    n = int(np.floor(shift + 1e-9))
+    frac = shift - n
+
+    def volts(j: int) -> np.ndarray:
+        return written[j] if j >= 0 else zero
+
+    def pieces(k: int):
+        if frac < 1e-12:
+            return [(volts(k - 1 - n), T)]
+        return [(volts(k - 2 - n), frac * T), (volts(k - 1 - n), (1.0 - frac) * T)]
+    return pieces
+
+
+def test_without_latency_the_plant_gets_each_command_for_the_next_period_bit_for_bit():
+    """Latency 0 (the ideal [sim]): the backend's plant is a bare plant stepped once per period
+    with the volts of the previous write, to the last bit."""
+    hw, written, sliders = _delayed_run(_STEPS)
+    assert hw.params.sim.latency(T) == 0.0
+    ref = _reference(hw, _shifted(written, 0.0))
+    np.testing.assert_array_equal(np.array(sliders), np.array(ref))
+    assert np.abs(sliders[-1] - sliders[5]).max() > 1e-6  # the step moved it
+
+
+@pytest.mark.parametrize("periods", [1, 3])
+def test_a_step_reaches_the_plant_delay_periods_later(periods):
+    """sim.delay_periods = n: the command written at tick k drives the plant from tick k + n on
+    (bit for bit a bare plant fed the commands n periods late), and not n - 1 or n + 1."""
+    hw, written, sliders = _delayed_run(_STEPS, delay_periods=periods)
+    assert hw.params.sim.latency(T) == periods * T
+    got = np.array(sliders)
+    np.testing.assert_array_equal(got, np.array(_reference(hw, _shifted(written, periods))))
+    for wrong in (periods - 1, periods + 1):
+        assert np.abs(got - np.array(_reference(hw, _shifted(written, wrong)))).max() > 1e-7
+
+
+def test_a_fractional_delay_splits_the_period_at_the_switch():
+    """sim.delay = 0.4 T plus one period: in each period the plant runs 0.4 T on the command of
+    two ticks back and 0.6 T on the previous tick's."""
+    hw, written, sliders = _delayed_run(_STEPS, delay=0.4 * T, delay_periods=1)
+    assert hw.params.sim.latency(T) == pytest.approx(1.4 * T)
+    got = np.array(sliders)
+    np.testing.assert_allclose(got, np.array(_reference(hw, _shifted(written, 1.4))), rtol=0, atol=1e-12)
+    for wrong in (1.0, 2.0, 1.7):
+        assert np.abs(got - np.array(_reference(hw, _shifted(written, wrong)))).max() > 1e-9
+
+
+def test_with_latency_a_stall_still_ends_unpowered_and_braked():
+    """With a latency of two periods, a 3 s stall runs its first hardware.watchdog [s] on the
+    delayed commands, then 0 V with the brakes gripping; the read is OK and nothing stays in flight
+    beyond the stall."""
+    params = ROBOT.params.replace(sim={"delay_periods": 2})
+    hw = SimHardware(params, seed=3)
+    hw.configure()
+    hw.home_to(ROBOT.home.sliders)
+    hw.activate()
+    n = round(params.hardware.brake_release_time / T) + 20
+    for k in range(n):
+        assert hw.read(k * T, T) is Status.OK
+        hw.set_command([1.5, 1.0, 0.5])
+        assert hw.write(k * T, T) is Status.OK
+    assert not hw.plant.brakes_engaged
+    assert hw.read(3.0, 3.0) is Status.OK, hw.last_error
+    assert hw.plant.brakes_engaged and not hw._in_flight
+    np.testing.assert_allclose(hw.plant.true_state.velocity, 0.0, atol=1e-6)
