@@ -1076,11 +1076,28 @@ frameEl.addEventListener("load", () => {
   } catch { /* not same-origin: the parent's keys still work once it has focus */ }
 });
 
+/** The robot readout: the real robot's backend, or the virtual robot and its plant ([sim] preset). */
+function renderRobot() {
+  const r = S.robot;
+  if (!r) return;
+  const sim = (r.params && r.params.sim) || {};
+  const el = $("st-robot");
+  if (r.backend !== "sim") {
+    el.textContent = `real · ${r.backend}`;
+    el.title = "the real robot, through its cards";
+    return;
+  }
+  el.textContent = `virtual · ${sim.preset || "ideal"}`;
+  el.title = sim.preset === "prototype"
+    ? "the virtual robot as imperfect as the paper's prototype ([sim] preset = \"prototype\")"
+    : "the virtual robot ([sim] preset = \"" + (sim.preset || "ideal") + "\")";
+}
+
 // ---------------------------------------------------------------- start
 async function loadStatic() {
   if (!S.robot) {
     const robot = await api("GET", "/api/robot");
-    if (robot.ok) { S.robot = robot.data; buildPlots(); S.wsDirty = true; }
+    if (robot.ok) { S.robot = robot.data; buildPlots(); S.wsDirty = true; renderRobot(); }
   }
   if (!S.laws.length) {
     const laws = await api("GET", "/api/controllers");

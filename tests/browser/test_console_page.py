@@ -65,6 +65,8 @@ def test_page_loads_with_the_network_cut_off(browser: Any, console: Console) -> 
         assert any(u == ws_origin + "/api/stream" for u in sockets), sockets
         assert all(u.startswith(ws_origin + "/") for u in sockets), sockets
         assert page.evaluate("() => typeof window.prs3.plots().pose.setData") == "function"
+        # The default robot file has no [sim]: the virtual robot on its ideal plant, said in the status bar.
+        assert page.locator("#st-robot").inner_text() == "virtual · ideal"
     finally:
         context.close()
 

@@ -177,11 +177,19 @@ def test_experiment_gains_are_valid_and_faster_at_1ms(robot, setup10):
 
 
 @pytest.mark.slow
-def test_full_length_tracking_meets_the_bounds_at_10ms_and_1ms(robot):
-    """Full 20 s tracking on the identified model: Paden–Panja ≤ 0.8 mm per joint at 10 ms, ≤ 0.08 mm at 1 ms."""
+def test_full_length_tracking_meets_the_bounds_at_10ms_and_1ms(robot, tmp_path):
+    """Full 20 s tracking on the identified model: Paden–Panja ≤ 0.8 mm per joint at 10 ms, ≤ 0.08 mm at 1 ms.
+
+    Identified once (at the robot's own 1 ms, whatever the experiment's period), then read back
+    from its model file for the second period."""
+    model_file = tmp_path / "identified_model.toml"
     for period, bound in ((0.01, PAPER_PADEN_RMS), (0.001, PAPER_PADEN_RMS / 10)):
-        setup = prepare(robot, Conditions(period=period, seed=1))
-        assert setup.model_source == "identified" and setup.identification is not None
+        if not model_file.exists():
+            setup = prepare(robot, Conditions(period=period, seed=1))
+            assert setup.model_source == "identified" and setup.identification is not None
+            assert setup.save_identified_model(model_file) == model_file
+        else:
+            setup = prepare(robot, Conditions(period=period, seed=1, model="file", model_file=str(model_file)))
         result = run_tracking(setup, laws=("paden-panja", "pid"))
         paden, pid = result.row("paden-panja").errors.rms, result.row("pid").errors.rms
         assert all(r <= bound for r in paden), (period, paden)
