@@ -6,6 +6,11 @@ stick–slip friction, end stops, encoders read every period); MuJoCo steps the 
 (soft loop closure, no drive model) at 1 ms under the same law, in the same run. Only the
 simulators are timed (step + read_encoders; mj_step), not the control law. The two engines
 run in alternating rounds (3 by default) and each is reported by its median round.
+
+The virtual robot runs twice in each round: the robot file's plant (ideal unless its [sim]
+says otherwise) and the same robot with every plant effect on (``[sim] preset =
+"prototype"``: current loop, back-EMF, two-mass transmission with backlash, Stribeck
+friction, cogging, hidden payload, noise), both timed beside MuJoCo.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import numpy as np
 
 from server.bench._stats import Stats, summarize, time_calls
 from server.model import Robot
+from server.model.params import RobotParams
 from server.model.simulator import VirtualRobot
 
 __all__ = ["feedforward", "report", "run"]
@@ -46,10 +52,13 @@ def feedforward(robot: Robot, seconds: float, rate: float = 1000.0) -> tuple[np.
     return forces, forces / robot.params.drive.force_per_volt
 
 
-def _ours(robot: Robot, forces: np.ndarray, dt: float) -> tuple[float, Stats]:
-    """Closed loop (feedforward + PD on the encoders); only step + read_encoders are timed."""
+def _ours(robot: Robot, forces: np.ndarray, dt: float, params: RobotParams | None = None) -> tuple[float, Stats]:
+    """Closed loop (feedforward + PD on the encoders); only step + read_encoders are timed.
+
+    params: the plant's parameters (default: the robot's).
+    """
     drv = robot.params.drive
-    sim = VirtualRobot(robot.params)
+    sim = VirtualRobot(robot.params if params is None else params)
     s0 = np.asarray(robot.home.sliders)
     ref = _reference(robot, len(forces), dt)
     half, mod = 1 << (drv.encoder_counter_bits - 1), 1 << drv.encoder_counter_bits
@@ -118,14 +127,18 @@ def run(robot: Robot, *, seconds: float = 10.0, n: int = 20000, rounds: int = 3)
     """
     dt = robot.params.control.period
     forces, _volts = feedforward(robot, seconds, 1.0 / dt)
+    prototype = robot.params.replace(sim={"preset": "prototype"})
     ours: list[tuple[float, Stats]] = []
+    effects: list[tuple[float, Stats]] = []
     theirs: list[dict[str, Any]] = []
     for _ in range(max(1, rounds)):
         ours.append(_ours(robot, forces, dt))
+        effects.append(_ours(robot, forces, dt, prototype))
         mj_round = _mujoco(robot, forces, dt)
         if mj_round is not None:
             theirs.append(mj_round)
     rate, per_step = _median_round(ours, lambda r: r[0])
+    fx_rate, fx_step = _median_round(effects, lambda r: r[0])
     model = robot.dynamics
     rng = np.random.default_rng(0)
     s0 = np.asarray(robot.home.sliders)
@@ -145,12 +158,15 @@ def run(robot: Robot, *, seconds: float = 10.0, n: int = 20000, rounds: int = 3)
     out: dict[str, Any] = {
         "control_rate_hz": 1.0 / dt, "seconds": seconds, "rounds": len(ours),
         "sim_seconds_per_wall_second": rate, "sim_step_with_encoders": per_step.as_dict(),
+        "effects": {"preset": "prototype", "sim_seconds_per_wall_second": fx_rate,
+                    "sim_step_with_encoders": fx_step.as_dict()},
         "calls": {name: time_calls(fn, n).as_dict() for name, fn in calls.items()},
     }
     if theirs:
         mj = _median_round(theirs, lambda r: r["sim_seconds_per_wall_second"])
         out["mujoco"] = mj
         out["ratio_ours_to_mujoco"] = rate / mj["sim_seconds_per_wall_second"]
+        out["effects"]["ratio_to_mujoco"] = fx_rate / mj["sim_seconds_per_wall_second"]
     return out
 
 
@@ -161,6 +177,11 @@ def report(r: dict[str, Any]) -> str:
         f"(median of {r.get('rounds', 1)} rounds alternating with MuJoCo's)",
         Stats(**r["sim_step_with_encoders"]).line("  step + read_encoders (per period)"),
     ]
+    fx = r.get("effects")
+    if fx is not None:
+        lines.append(f"virtual robot, every plant effect on ([sim] preset = {fx['preset']!r}): "
+                     f"{fx['sim_seconds_per_wall_second']:8.1f} x real time (same rounds)")
+        lines.append(Stats(**fx["sim_step_with_encoders"]).line("  step + read_encoders (per period)"))
     for name, st in r["calls"].items():
         lines.append(Stats(**st).line(f"{name} (per call)"))
     if "mujoco" in r:
@@ -171,6 +192,8 @@ def report(r: dict[str, Any]) -> str:
         lines.append(Stats(**mj["mj_step"]).line("  mj_step (per period)"))
         lines.append(Stats(**mj["mj_forward"]).line("  mj_forward (per call)"))
         lines.append(f"ratio virtual robot / MuJoCo: {r['ratio_ours_to_mujoco']:.2f}")
+        if fx is not None and "ratio_to_mujoco" in fx:
+            lines.append(f"ratio virtual robot with every effect / MuJoCo: {fx['ratio_to_mujoco']:.2f}")
     else:
         lines.append("MuJoCo not installed: no comparison")
     return "\n".join(lines)

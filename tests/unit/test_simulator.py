@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -196,7 +197,7 @@ def test_force_noise_has_the_requested_spread():
 
 def test_payload_change_at_run_time():
     """After set_payload the nominal hold sinks; the hold of the model with that payload stays put."""
-    payload = dict(mass=2.0, com=(0.02, 0.0, 0.05), inertia=(0.01, 0.01, 0.01))
+    payload: dict[str, Any] = dict(mass=2.0, com=(0.02, 0.0, 0.05), inertia=(0.01, 0.01, 0.01))
     heavy = Robot(PARAMS.replace(inertia={"payload_mass": 2.0, "payload_com": [0.02, 0.0, 0.05],
                                           "payload_inertia": [0.01, 0.01, 0.01]}))
     hold_heavy = np.asarray(DynamicModel.from_params(heavy.params).gravity(heavy.home.sliders)) / KF
@@ -288,9 +289,14 @@ def test_sim_benchmark_reports_every_figure():
     assert r["sim_seconds_per_wall_second"] > 0 and r["sim_step_with_encoders"]["n"] == 290
     for name in ("inverse_dynamics", "mass_matrix", "coriolis_matrix", "gravity", "terms"):
         assert 0 < r["calls"][name]["median_us"] <= r["calls"][name]["p99_us"]
+    fx = r["effects"]
+    assert fx["preset"] == "prototype" and fx["sim_seconds_per_wall_second"] > 0
+    assert fx["sim_step_with_encoders"]["n"] == 290
+    assert 0 < fx["sim_step_with_encoders"]["median_us"] <= fx["sim_step_with_encoders"]["p99_us"]
     if "mujoco" in r:
-        assert r["ratio_ours_to_mujoco"] > 0
-    assert "x real time" in bench_sim.report(r)
+        assert r["ratio_ours_to_mujoco"] > 0 and fx["ratio_to_mujoco"] > 0
+    text = bench_sim.report(r)
+    assert "x real time" in text and "every plant effect on" in text
 
 
 @pytest.mark.parametrize("friction", [True, False])
