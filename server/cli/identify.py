@@ -76,6 +76,9 @@ def _run(args: argparse.Namespace) -> int:
     print(res.table())
     effects = ", ".join(f"{k} = {v}" for k, v in s["plant_effects"].items()) or "every [sim] effect off"
     print(f"\nplant: {s['plant']} ({effects})")
+    if s["unmodelled_effects"]:
+        print("not in the model, so the weakly excited parameters absorb them (errors beyond 5% there are "
+              "expected): " + "; ".join(s["unmodelled_effects"]))
     print(f"{s['identified']} of {res.base.count} base parameters identified from {s['rows']} equations "
           f"({s['periods']} periods of a {s['harmonics']}-harmonic Fourier excitation "
           f"at {s['base_frequency_hz']:g} Hz, "

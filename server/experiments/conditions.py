@@ -221,6 +221,8 @@ def prepare(robot: Robot, conditions: Conditions) -> Setup:
     plant = sim_plant
     if c.payload_mismatch > 0.0:
         plant = sim_plant.replace(inertia=_payload(params, c.payload_mismatch))
+    if plant.control.period != c.period:  # [sim] delay_periods count the experiment's periods
+        plant = plant.replace(control={"period": c.period})
     info: dict[str, Any] = {}
     identification = None
     source: str = c.model

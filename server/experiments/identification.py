@@ -32,11 +32,11 @@ from server.model.identification import (
     estimate_base_parameters,
     measured_rows,
 )
-from server.model.params import RobotParams
+from server.model.params import RobotParams, Sim
 from server.model.robot import Robot
 from server.model.simulator import VirtualRobot
 
-__all__ = ["identify"]
+__all__ = ["identify", "unmodelled_effects"]
 
 Array = npt.NDArray[np.float64]
 
@@ -50,6 +50,24 @@ class _Aligned:
     sliders: Array
     volts: Array
     period: float
+
+
+_UNMODELLED = {
+    "stribeck_speed": "Stribeck friction (falls from the breakaway force with speed: eq. 12 has viscous + "
+                      "Coulomb only)",
+    "friction_ripple": "friction varying along the stroke (no column for a position-periodic friction)",
+    "cogging_torque": "cogging (a force periodic in the motor angle, lead/cycles long: no column for it)",
+}
+"""The ``[sim]`` effects whose forces the regressor of eq. 12 cannot represent; measured alone on the
+prototype preset they bias the weakly excited base parameters (a rod's first moment, the
+platform's first moments and masses, where the force a column carries is small) far beyond 5 %,
+while the others (two-mass screw, backlash, current loop, back-EMF, latency, per-slider
+friction, breakaway, payload, noise) leave every parameter carrying > 1 % within 5 %."""
+
+
+def unmodelled_effects(sim: Sim) -> list[str]:
+    """The effects of ``sim`` that are on and that the identified model has no parameter for."""
+    return [text for key, text in _UNMODELLED.items() if getattr(sim, key)]
 
 
 def _aligned(log: RunLog, periods: int) -> RunLog | _Aligned:
@@ -154,6 +172,7 @@ def identify(robot: Robot, *, seed: int = 0, periods: int = 12, force_noise: flo
     err = math.sqrt(float(np.mean((kv @ values - fv) ** 2)))
     noise = given.sim.force_noise_relative if force_noise is None else force_noise
     settings = {"seed": seed, "plant": label(given), "plant_effects": effects(given.sim, T),
+                "unmodelled_effects": unmodelled_effects(given.sim),
                 "periods": periods, "latency_periods_aligned": shift, "force_noise_relative": noise,
                 "base_frequency_hz": base_frequency, "harmonics": harmonics, "period_s": T,
                 "rows": est.rows, "condition_number": est.condition, "planned_condition": planned,

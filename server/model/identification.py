@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.ndimage import binary_dilation
 
+from server.model._dynamics_kernels import DRV0
 from server.model.drive import quantize_dac, volts_to_forces
 from server.model.dynamics import (
     BaseParameters,
@@ -39,7 +40,8 @@ from server.model.model_file import save_model
 from server.model.params import RobotParams
 from server.model.robot import Robot
 
-__all__ = ["IdentificationResult", "Measurements", "ParameterRow", "estimate_base_parameters", "measured_rows"]
+__all__ = ["IdentificationResult", "Measurements", "ParameterRow", "estimate_base_parameters", "measured_rows",
+           "plant_standard_parameters"]
 
 Array = npt.NDArray[np.float64]
 
@@ -190,6 +192,17 @@ def measured_rows(robot: Robot, base: BaseParameters, log: Measurements, *, cuto
     return k[keep], f[idx].reshape(-1)[keep], np.tile(np.arange(3), idx.size)[keep]
 
 
+def plant_standard_parameters(params: RobotParams) -> Array:
+    """The standard parameters Φ the virtual robot of ``params`` really has: the robot file's,
+    with each slider's viscous and Coulomb friction scaled by ``[sim] friction_scale`` (the
+    identification table's true values; a ``[sim]`` payload is folded in by the caller)."""
+    phi = np.array(standard_parameters(params))
+    for i, scale in enumerate(params.sim.friction_scale):
+        phi[DRV0 + 3 * i + 1] *= scale
+        phi[DRV0 + 3 * i + 2] *= scale
+    return phi
+
+
 def estimate_base_parameters(robot: Robot, base: BaseParameters, k: Array, f: Array, joint: npt.NDArray[np.int_],
                              *, plant: RobotParams | None = None, tolerance: float = 0.01,
                              max_condition: float = 1e4) -> tuple[tuple[ParameterRow, ...], Estimate]:
@@ -214,7 +227,7 @@ def estimate_base_parameters(robot: Robot, base: BaseParameters, k: Array, f: Ar
                                             max_condition=max_condition)
     std = np.zeros(base.count)
     std[list(kept)] = est.std
-    true = base.from_standard(standard_parameters(plant or robot.params))
+    true = base.from_standard(plant_standard_parameters(plant or robot.params))
     rms_f = math.sqrt(float(np.mean(f ** 2)))
     share = np.sqrt(np.mean((k * values) ** 2, axis=0)) / rms_f
     columns = zip(base.names, base.descriptions, true, values, std, share, strict=True)

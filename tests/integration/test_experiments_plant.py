@@ -38,7 +38,9 @@ def test_the_plant_preset_goes_to_the_plant_only():
     assert setup.plant_params.sim == _prototype().sim and setup.plant_params.sim.preset == "prototype"
     assert setup.robot.params.sim == ROBOT.params.sim
     hw = setup.hardware(ROBOT.home.sliders)
-    assert hw.params.sim.latency(T) == SIM_PRESETS["prototype"]["delay_periods"] * T
+    # delay_periods count the experiment's periods (10 ms), not the robot file's 1 ms
+    assert hw.params.control.period == T and ROBOT.params.control.period == 0.001
+    assert hw.params.sim.latency(hw.params.control.period) == SIM_PRESETS["prototype"]["delay_periods"] * T
     assert hw.plant.params.sim == setup.plant_params.sim
     for plant in ("ideal", None):
         assert prepare(ROBOT, Conditions(period=T, model="nominal", plant=plant)).plant_params.sim == Sim()
@@ -194,3 +196,29 @@ def test_identification_pairs_each_command_with_the_period_it_drove():
     np.testing.assert_array_equal(two.sliders, log.sliders[2:])
     np.testing.assert_array_equal(two.volts, log.volts[:-2])
     assert two.period == T
+
+
+def test_the_prototype_lands_the_papers_experiments_in_the_papers_range():
+    """On the prototype preset at 10 ms with the model identified on it (the experiments' default):
+    Paden–Panja's RMS per joint within 0.5–2× of Table 6's (0.80, 0.99, 0.75 mm); the tracking laws beat
+    PD+G and PID on the trajectory; on the heave sines PID's error grows faster with frequency than
+    Paden–Panja's (Fig. 10's ordering) and is above it at every frequency. The ideal plant misses
+    Table 6 by twenty times (the issue this preset answers)."""
+    from server.experiments.sweep import run_sweep
+    from server.experiments.tracking import run_tracking
+
+    setup = prepare(ROBOT, Conditions(period=T, seed=0, plant="prototype"))
+    assert setup.model_source == "identified" and setup.describe()["plant"] == "prototype"
+    tracking = run_tracking(setup, laws=("paden-panja", "inverse-dynamics-tracking", "pd-g", "pid"))
+    paden = np.array(tracking.row("paden-panja").errors.rms)
+    ratio = paden / np.array(TABLE6["paden-panja"].root)
+    assert np.all((ratio >= 0.5) & (ratio <= 2.0)), ratio
+    assert tracking.summary["tracking_beats_point_to_point"]
+    sweep = run_sweep(setup, frequencies=np.linspace(1 / 1.3, 2.0, 4), cycles=4)
+    slope = sweep.summary["slope_m_per_hz"]
+    assert slope["pid"] > slope["paden-panja"]
+    rms = sweep.summary["rms_m"]
+    assert all(p > q for p, q in zip(rms["pid"], rms["paden-panja"], strict=True))
+    ideal = prepare(ROBOT, Conditions(period=T, seed=0, plant="ideal", model="nominal"))
+    ideal_paden = np.array(run_tracking(ideal, laws=("paden-panja",)).row("paden-panja").errors.rms)
+    assert np.all(ideal_paden / np.array(TABLE6["paden-panja"].root) < 0.2)

@@ -110,3 +110,26 @@ def test_data_without_motion_are_refused():
 
     with pytest.raises(IllConditionedError, match=r"too few|ill-conditioned"):
         relevant_parameters(k, f, j)
+
+
+def test_on_the_prototype_plant_every_carrying_parameter_is_recovered_but_what_eq_12_cannot_hold():
+    """The prototype preset with its Stribeck curve, friction ripple and cogging off (two-mass screw with
+    backlash, current loop, back-EMF, one period of latency, per-slider friction, breakaway, payload and
+    noise on): every parameter carrying > 1 % of the force within 5 % of the plant's truth (friction
+    scaled per slider, payload included). With them on, identification says they are not in the model."""
+    from server.experiments.identification import unmodelled_effects
+    from server.experiments.plant import fold_payload
+
+    prototype = ROBOT.params.replace(sim={"preset": "prototype"})
+    assert len(unmodelled_effects(prototype.sim)) == 3
+    plant = fold_payload(ROBOT.params.replace(sim={"preset": "prototype", "stribeck_speed": 0.0,
+                                                   "friction_ripple": 0.0, "cogging_torque": 0.0}))
+    assert plant.sim.screw_stiffness > 0 and plant.sim.delay_periods == 1 and plant.sim.friction_scale != (1, 1, 1)
+    res = identify(ROBOT, seed=0, plant=plant, force_noise=None, **FULL_SEARCH)
+    assert res.settings["unmodelled_effects"] == [] and res.settings["latency_periods_aligned"] == 1
+    carrying = [r for r in res.rows if r.contribution > 0.01]
+    assert len(carrying) >= 12
+    for r in carrying:
+        assert r.identified and abs(r.relative_error) < 0.05, (r.name, r.true, r.estimate)
+    fc = {r.name: r.true for r in res.rows}
+    assert fc["drive2.fc"] == pytest.approx(15.0 * 1.15) and fc["drive3.fc"] == pytest.approx(15.0 * 0.9)
