@@ -96,6 +96,8 @@ class ExperimentResult:
     def markdown(self) -> str:
         """The table as Markdown, headed by the conditions (figures in metres, like the paper)."""
         sum_head, rms_head, title = _TITLES[self.kind]
+        if self.experiment == "sweep":  # its rows are Table 6's figures, per frequency, for Fig. 10
+            title = "Robot position errors (sum and RMS) on heave sines, per frequency (the paper's Fig. 10)"
         c = self.conditions
         lines = [f"# Experiment: {self.experiment} on the {self.plant} plant", "", f"{title}.", "",
                  f"Plant: {self.plant}: {_fmt(c.get('plant_effects', {})) or 'every [sim] effect off'}.", ""]
