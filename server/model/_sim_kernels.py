@@ -126,16 +126,10 @@ def stop_energy(s: np.ndarray, sp: np.ndarray) -> float:
 
 
 @njit(**_INLINE)
-def accel(s: np.ndarray, sd: np.ndarray, q: np.ndarray, f: np.ndarray, x: np.ndarray,
-          sp: np.ndarray, phi: np.ndarray, kin: np.ndarray, vel: np.ndarray, acc: np.ndarray,
-          mm: np.ndarray, out: np.ndarray, hold: np.ndarray, same_s: bool) -> int:
-    """s̈ with the stuck sliders held; hold receives their friction (constraint) forces [N].
-
-    M·s̈ = F − c − G + stops − friction, friction = fv·ṡ + fc·dir for slipping sliders; for a
-    stuck slider the row is replaced by s̈_i = 0 and its friction solved for afterwards.
-    same_s: s is the slider set of the previous call, whose kinematics (kin) and mass matrix
-    (mm[:, :3]) are still valid: only the velocity-dependent part is evaluated.
-    """
+def _bias_forces(s: np.ndarray, sd: np.ndarray, q: np.ndarray, sp: np.ndarray, phi: np.ndarray,
+                 kin: np.ndarray, vel: np.ndarray, acc: np.ndarray, mm: np.ndarray, same_s: bool) -> int:
+    """The state at (s, ṡ) and its bias forces c + G into mm[:, 3] (the mass matrix into mm[:, :3]
+    unless ``same_s``); nonzero: the state cannot be assembled."""
     if not same_s:
         # First-order predictor of the rod angles from the previous evaluation, q += J_q·Δs,
         # so that one Newton update reaches the tolerance (J_q is 0 before the first one).
@@ -152,14 +146,15 @@ def accel(s: np.ndarray, sd: np.ndarray, q: np.ndarray, f: np.ndarray, x: np.nda
     zero[0] = 0.0
     zero[1] = 0.0
     zero[2] = 0.0
-    bias = mm[:, 3]
-    _inverse_dynamics(kin, vel, phi, zero, sp[3], False, acc, bias)  # c + G
-    rhs = kin[dynamics_kernels.K_SCR + 1]
-    for i in range(3):
-        r = f[i] - bias[i] + _stop_force(s[i], sd[i], sp)
-        if sp[SP_FRICTION] != 0.0 and x[X_STUCK + i] == 0.0:
-            r -= phi[dynamics_kernels.DRV0 + 3 * i + 1] * sd[i] + phi[dynamics_kernels.DRV0 + 3 * i + 2] * x[X_DIR + i]
-        rhs[i] = r
+    _inverse_dynamics(kin, vel, phi, zero, sp[3], False, acc, mm[:, 3])  # c + G
+    return 0
+
+
+@njit(**_INLINE)
+def _held_accel(x: np.ndarray, mm: np.ndarray, rhs: np.ndarray, kin: np.ndarray, out: np.ndarray,
+                hold: np.ndarray) -> int:
+    """Solve M·s̈ = rhs with the stuck sliders' rows replaced by s̈_i = 0; hold receives their
+    friction (constraint) forces [N]."""
     sys = kin[dynamics_kernels.K_SCR + 2:dynamics_kernels.K_SCR + 5]
     b = kin[dynamics_kernels.K_SCR + 5]
     for i in range(3):
@@ -180,13 +175,38 @@ def accel(s: np.ndarray, sd: np.ndarray, q: np.ndarray, f: np.ndarray, x: np.nda
 
 
 @njit(**_INLINE)
-def _release(x: np.ndarray, sp: np.ndarray, hold: np.ndarray) -> bool:
-    """Release the stuck slider whose holding force most exceeds static friction, if any."""
+def accel(s: np.ndarray, sd: np.ndarray, q: np.ndarray, f: np.ndarray, x: np.ndarray,
+          sp: np.ndarray, phi: np.ndarray, kin: np.ndarray, vel: np.ndarray, acc: np.ndarray,
+          mm: np.ndarray, out: np.ndarray, hold: np.ndarray, same_s: bool) -> int:
+    """s̈ with the stuck sliders held; hold receives their friction (constraint) forces [N].
+
+    M·s̈ = F − c − G + stops − friction, friction = fv·ṡ + fc·dir for slipping sliders; for a
+    stuck slider the row is replaced by s̈_i = 0 and its friction solved for afterwards.
+    same_s: s is the slider set of the previous call, whose kinematics (kin) and mass matrix
+    (mm[:, :3]) are still valid: only the velocity-dependent part is evaluated.
+    """
+    st = _bias_forces(s, sd, q, sp, phi, kin, vel, acc, mm, same_s)
+    if st != 0:
+        return st
+    bias = mm[:, 3]
+    rhs = kin[dynamics_kernels.K_SCR + 1]
+    for i in range(3):
+        r = f[i] - bias[i] + _stop_force(s[i], sd[i], sp)
+        if sp[SP_FRICTION] != 0.0 and x[X_STUCK + i] == 0.0:
+            r -= phi[dynamics_kernels.DRV0 + 3 * i + 1] * sd[i] + phi[dynamics_kernels.DRV0 + 3 * i + 2] * x[X_DIR + i]
+        rhs[i] = r
+    return _held_accel(x, mm, rhs, kin, out, hold)
+
+
+@njit(**_INLINE)
+def _release(x: np.ndarray, hold: np.ndarray, limit0: float, limit1: float, limit2: float) -> bool:
+    """Release the stuck slider whose holding force most exceeds its static friction
+    (``limit0..2`` [N], sliders 1-3), if any."""
     worst = -1
     excess = 0.0
     for i in range(3):
         if x[X_STUCK + i] != 0.0:
-            e = abs(hold[i]) - sp[SP_FS]
+            e = abs(hold[i]) - (limit0 if i == 0 else limit1 if i == 1 else limit2)
             if e > excess:
                 excess = e
                 worst = i
@@ -258,7 +278,7 @@ def _rk4(x: np.ndarray, h: float, sp: np.ndarray, phi: np.ndarray, kin: np.ndarr
             st = accel(ss, vs, q, f, x, sp, phi, kin, vel, acc, mm, a, rk[9], stage == 2 or it > 0)
             if st != 0:
                 return st
-            if stage != 0 or not friction or not _release(x, sp, rk[9]):
+            if stage != 0 or not friction or not _release(x, rk[9], sp[SP_FS], sp[SP_FS], sp[SP_FS]):
                 break
         if stage == 0 and friction:
             for i in range(3):
@@ -417,10 +437,11 @@ def _period(x: np.ndarray, sp: np.ndarray, phi: np.ndarray, volts: np.ndarray, n
 
 @njit(**_INLINE)
 def _encoders(x: np.ndarray, sp: np.ndarray, noise: np.ndarray, counts: np.ndarray,
-              offsets: np.ndarray, mask: np.int64) -> None:
-    """Raw counter values: offset + floor(s·counts_per_metre (+ noise)), wrapped to the counter width."""
+              offsets: np.ndarray, mask: np.int64, at: int = X_S) -> None:
+    """Raw counter values: offset + floor(s·counts_per_metre (+ noise)), wrapped to the counter width;
+    s from x[at:at + 3] (the sliders X_S, or the motor sides X_SM of a two-mass screw)."""
     for i in range(3):
-        c = math.floor(x[X_S + i] * sp[SP_CPM] + sp[SP_ENC_NOISE] * noise[6 + i])
+        c = math.floor(x[at + i] * sp[SP_CPM] + sp[SP_ENC_NOISE] * noise[6 + i])
         counts[i] = (offsets[i] + np.int64(c)) & mask
 
 
@@ -504,63 +525,17 @@ def accel_effects(s: np.ndarray, sd: np.ndarray, q: np.ndarray, f: np.ndarray, x
                   sp: np.ndarray, phi: np.ndarray, kin: np.ndarray, vel: np.ndarray, acc: np.ndarray,
                   mm: np.ndarray, out: np.ndarray, hold: np.ndarray, same_s: bool, g: np.ndarray) -> int:
     """:func:`accel` with the friction of the effects (:func:`sliding_friction`, factors g)."""
-    if not same_s:
-        for i in range(3):
-            q[i] += (kin[dynamics_kernels.K_JQ + i, 0] * (s[0] - kin[dynamics_kernels.K_S, 0])
-                     + kin[dynamics_kernels.K_JQ + i, 1] * (s[1] - kin[dynamics_kernels.K_S, 1])
-                     + kin[dynamics_kernels.K_JQ + i, 2] * (s[2] - kin[dynamics_kernels.K_S, 2]))
-        st = _solve_state(s, q, sp, kin)
-        if st != 0:
-            return st
-        _mass_matrix(kin, phi, acc, vel, mm)
-    _vel_fill(kin, sd, sp[2], vel)
-    zero = acc[3]
-    zero[0] = 0.0
-    zero[1] = 0.0
-    zero[2] = 0.0
+    st = _bias_forces(s, sd, q, sp, phi, kin, vel, acc, mm, same_s)
+    if st != 0:
+        return st
     bias = mm[:, 3]
-    _inverse_dynamics(kin, vel, phi, zero, sp[3], False, acc, bias)  # c + G
     rhs = kin[dynamics_kernels.K_SCR + 1]
     for i in range(3):
         r = f[i] - bias[i] + _stop_force(s[i], sd[i], sp)
         if sp[SP_FRICTION] != 0.0 and x[X_STUCK + i] == 0.0:
             r -= sliding_friction(g[i], sd[i], x[X_DIR + i], i, sp, phi)
         rhs[i] = r
-    sys = kin[dynamics_kernels.K_SCR + 2:dynamics_kernels.K_SCR + 5]
-    b = kin[dynamics_kernels.K_SCR + 5]
-    for i in range(3):
-        stuck = x[X_STUCK + i] != 0.0
-        for j in range(3):
-            sys[i, j] = (1.0 if i == j else 0.0) if stuck else mm[i, j]
-        b[i] = 0.0 if stuck else rhs[i]
-    det = dynamics_kernels._solve3_rows(sys, 0, b, out)
-    if det == 0.0 or not math.isfinite(det):
-        return dynamics_kernels.KIN_SINGULAR
-    for i in range(3):
-        if x[X_STUCK + i] != 0.0:
-            out[i] = 0.0
-            hold[i] = mm[i, 0] * out[0] + mm[i, 1] * out[1] + mm[i, 2] * out[2] - rhs[i]
-        else:
-            hold[i] = 0.0
-    return 0
-
-
-@njit(**_INLINE)
-def _release_effects(x: np.ndarray, limit: np.ndarray, hold: np.ndarray) -> bool:
-    """:func:`_release` with a static friction per slider (``limit`` [N])."""
-    worst = -1
-    excess = 0.0
-    for i in range(3):
-        if x[X_STUCK + i] != 0.0:
-            e = abs(hold[i]) - limit[i]
-            if e > excess:
-                excess = e
-                worst = i
-    if worst < 0:
-        return False
-    x[X_STUCK + worst] = 0.0
-    x[X_DIR + worst] = -1.0 if hold[worst] > 0.0 else 1.0
-    return True
+    return _held_accel(x, mm, rhs, kin, out, hold)
 
 
 @njit(**_INLINE)
@@ -670,7 +645,7 @@ def _rkn_effects(x: np.ndarray, h: float, sp: np.ndarray, phi: np.ndarray, kin: 
             st = accel_effects(ss, vs, q, f, x, sp, phi, kin, vel, acc, mm, a, rk[9], stage == 2 or it > 0, g)
             if st != 0:
                 return st
-            if stage != 0 or not friction or not _release_effects(x, limit, rk[9]):
+            if stage != 0 or not friction or not _release(x, rk[9], limit[0], limit[1], limit[2]):
                 break
         if stage == 0 and friction:
             for i in range(3):
@@ -794,21 +769,12 @@ def _period_effects(x: np.ndarray, sp: np.ndarray, phi: np.ndarray, volts: np.nd
             st = _refined_effects(x, h, sp, phi, kin, vel, acc, mm, rk, saved, noise)
             if st != 0:
                 return st
-    _motor_encoders(x, sp, noise, counts, offsets, mask)
+    _encoders(x, sp, noise, counts, offsets, mask, X_SM)  # the encoders sit on the motors
     return STEP_OK
-
-
-@njit(**_INLINE)
-def _motor_encoders(x: np.ndarray, sp: np.ndarray, noise: np.ndarray, counts: np.ndarray,
-                    offsets: np.ndarray, mask: np.int64) -> None:
-    """:func:`_encoders` of the motor side s_m (the encoders sit on the motors)."""
-    for i in range(3):
-        c = math.floor(x[X_SM + i] * sp[SP_CPM] + sp[SP_ENC_NOISE] * noise[6 + i])
-        counts[i] = (offsets[i] + np.int64(c)) & mask
 
 
 @njit(**_JIT)
 def motor_encoders(x: np.ndarray, sp: np.ndarray, noise: np.ndarray, counts: np.ndarray,
                    offsets: np.ndarray, mask: np.int64) -> None:
-    """:func:`_motor_encoders` on its own (power-up reading)."""
-    _motor_encoders(x, sp, noise, counts, offsets, mask)
+    """:func:`_encoders` of the motor side s_m on its own (power-up reading; the encoders sit on the motors)."""
+    _encoders(x, sp, noise, counts, offsets, mask, X_SM)
