@@ -386,15 +386,25 @@ def test_malformed_commands_mid_trajectory_are_refused_and_the_loop_plays_on(cli
 
 
 def test_the_snapshot_after_an_ack_shows_the_command_and_a_limited_jog_says_so(client):
-    """Right after an Ack the snapshot shows the command's effect; jog(1e6) is limited and the Ack says so."""
+    """Right after an Ack the snapshot shows the command's effect (it is never older than the first
+    record in which the jog runs); jog(1e6) is limited and the Ack says so.
+
+    The jog ends at the workspace's heave limit about 0.35 s later: a test process descheduled that
+    long (a loaded CI runner) sees it finished, which is still the command's effect."""
     to_ready_at_home(client)
+    start = client.state.written
     try:
         reply = ok(client.jog((1e6, 0.0, 0.0)))
-        assert client.snapshot().state is SafetyState.RUNNING
+        snap = client.snapshot()
         assert "limited to max_speed" in reply.message and "heave" in reply.message
+        rec = client.state.reader(start).drain()
+        running = rec["index"][rec["state"] == SafetyState.RUNNING.code]
+        assert running.size and snap.index >= int(running[0]), (snap.index, running[:1])
+        assert snap.state is SafetyState.RUNNING or snap.index > int(running[-1])
     finally:
-        ok(client.stop_motion())
-    assert client.snapshot().state is SafetyState.READY
+        if client.safety_state() is SafetyState.RUNNING:
+            ok(client.stop_motion())
+    client.wait_state("ready", 5)
 
 
 @pytest.mark.parametrize("cause", ["", None, "c" * 65], ids=["empty", "none", "65-chars"])

@@ -161,7 +161,7 @@ def test_robot_files_without_hardware_section_load_with_defaults():
 def test_commented_hardware_example_in_default_robot_is_valid():
     """The commented lines of default_robot.toml's [hardware] section load when uncommented."""
     text = default_robot_path().read_text()
-    block = text[text.index("\n[hardware]\n"):]
+    block = text[text.index("\n[hardware]\n"):].split("\n# [sim]", 1)[0]  # [sim]'s block has a test of its own
     lines = [ln[2:] if ln.startswith("# ") and " = " in ln else ln for ln in block.splitlines()]
     raw = tomllib.loads(text)
     raw["hardware"] = tomllib.loads("\n".join(lines))["hardware"]
