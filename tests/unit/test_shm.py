@@ -42,24 +42,33 @@ def _float_fields(rec) -> np.ndarray:
                            if RECORD_DTYPE.fields[f][0].base.kind == "f"])
 
 
-def _writer(name: str, seconds: float, scale: float) -> None:
+def _writer(name: str, seconds: float, scale: float, done=None) -> None:
+    """Publish at full speed for ``seconds``, or until ``done`` is set when given (at most 30 s)."""
     st = SharedState.attach(name)
-    end = time.monotonic() + seconds
+    end = time.monotonic() + (30.0 if done is not None else seconds)
     k = 0
-    while time.monotonic() < end:
+    while time.monotonic() < end and not (done is not None and done.is_set()):
         for _ in range(100):
             k += 1
             st.publish(**_values(k, scale))
     st.close()
 
 
+MIN_READS = 300
+"""Snapshots the reader takes at least (for up to READ_LIMIT s): a starved reader on a loaded
+CI runner took 76 in its first second."""
+READ_LIMIT = 10.0
+
+
 def _reader(name: str, seconds: float, scale: float, out) -> None:
+    """Snapshot for ``seconds`` and until MIN_READS were taken (at most READ_LIMIT s)."""
     st = SharedState.attach(name)
     while st.written == 0:  # the all-zero block before the first publish is no sample
         time.sleep(0.001)
-    end = time.monotonic() + seconds
+    start = time.monotonic()
+    end, limit = start + seconds, start + READ_LIMIT
     reads = torn = 0
-    while time.monotonic() < end:
+    while (time.monotonic() < end or reads < MIN_READS) and time.monotonic() < limit:
         rec = st.snapshot(timeout=1.0)
         f = _float_fields(rec)
         k = int(rec["index"]) + 1
@@ -92,17 +101,19 @@ def test_snapshot_is_never_torn_under_concurrent_writes(name, seed):
     scale = float(np.random.default_rng(seed).uniform(0.5, 2.0))
     with SharedState.create(name, capacity=64):
         out = CTX.Queue()
-        procs = [CTX.Process(target=_writer, args=(name, 1.5, scale)),
+        done = CTX.Event()  # the writer runs until the reader is done
+        procs = [CTX.Process(target=_writer, args=(name, 0.0, scale, done)),
                  CTX.Process(target=_reader, args=(name, 1.0, scale, out))]
         for p in procs:
             p.start()
         reads, torn = out.get(timeout=30)
+        done.set()
         for p in procs:
             p.join(timeout=30)
         assert all(p.exitcode == 0 for p in procs)
-    # The read count only shows the reader really overlapped the writer; on a loaded 2-core
-    # machine it varies a lot, so the bound is low. The property is torn == 0.
-    assert reads > 100 and torn == 0
+    # The read count only shows the reader really overlapped the writer (it reads until the
+    # writer stops); on a loaded 2-core machine its rate varies a lot. The property is torn == 0.
+    assert reads >= MIN_READS and torn == 0
 
 
 def test_torn_copies_are_detectable_without_the_lock(name):
