@@ -135,14 +135,10 @@ class Setup:
             start: slider heights at power-up (the homing pose) [m].
             run: index of the run, mixed into the seed so runs see different noise.
         """
-        c = self.conditions
-        seed, at = c.seed * 1000 + run, np.asarray(start, dtype=float)
-        if not plants.is_ideal(self.plant_params.sim):  # the plant's [sim] says it all
-            return SimHardware(self.plant_params, seed=seed, start=at, friction=True, quantize_dac=True)
-        fc = self.plant_params.drive.coulomb_friction
-        return SimHardware(self.plant_params, seed=seed, start=at, friction=True,
-                           static_friction=fc * c.static_friction_ratio, quantize_dac=True,
-                           force_noise=c.force_noise, force_noise_relative=c.force_noise_relative)
+        static, noise, noise_rel = self._noise_and_stiction()
+        return SimHardware(self.plant_params, seed=self.conditions.seed * 1000 + run,
+                           start=np.asarray(start, dtype=float), friction=True, static_friction=static,
+                           quantize_dac=True, force_noise=noise, force_noise_relative=noise_rel)
 
     def _noise_and_stiction(self) -> tuple[float, float, float]:
         """The plant's breakaway force [N], force noise [N] and relative force noise [1]."""
